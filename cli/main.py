@@ -1,0 +1,17 @@
+"""The ``partgraph`` command group. Each topic's commands live in their own module."""
+
+from __future__ import annotations
+
+import click
+
+from partgraph import __version__
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="partgraph")
+def cli() -> None:
+    """partgraph: part-annotated 3D shapes -> hierarchy-of-graphs datasets, and the
+    hierarchical graph VAE (StructureNet) that learns from them."""
+
+
+# Commands register here, one line each, in pipeline order.

@@ -1,0 +1,1 @@
+"""Geometry of parts: mesh clean-up, minimum-volume boxes, surface samples, distances."""

@@ -1,0 +1,1 @@
+"""Readers and writers: PartNet raw shape folders, the StructureNet dataset format."""

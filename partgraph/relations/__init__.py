@@ -1,0 +1,1 @@
+"""Relations between sibling parts: symmetry (reflective, rotational, translational) and adjacency."""

@@ -1,0 +1,1 @@
+"""The hierarchical graph VAE (StructureNet) over partgraph hierarchies."""
