@@ -1,0 +1,70 @@
+"""Mesh clean-up shared by every stage: PartNet's meshes need it before area,
+sampling, boxes or distances mean anything.
+
+All functions take and return :class:`partgraph.hierarchy.PartMesh`
+(vertices (V, 3) float64, faces (F, 3) int64).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from partgraph.hierarchy import PartMesh
+
+
+def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) area of each triangle, in squared shape units."""
+    v = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+
+
+def merge_duplicate_vertices(mesh: PartMesh) -> PartMesh:
+    """Weld vertices with bit-identical coordinates (PartNet stores each triangle's
+    two sides with separate copies of the same vertices)."""
+    if len(mesh.vertices) == 0:
+        return mesh
+    unique, inverse = np.unique(mesh.vertices, axis=0, return_inverse=True)
+    return PartMesh(unique, inverse.reshape(-1)[mesh.faces])
+
+
+def remove_duplicate_faces(mesh: PartMesh) -> PartMesh:
+    """Drop repeated triangles, whatever their winding: a double-sided triangle stored
+    twice with opposite orientation becomes one. The first occurrence is kept."""
+    if len(mesh.faces) == 0:
+        return mesh
+    key = np.sort(mesh.faces, axis=1)
+    _, first = np.unique(key, axis=0, return_index=True)
+    return PartMesh(mesh.vertices, mesh.faces[np.sort(first)])
+
+
+def remove_degenerate_faces(mesh: PartMesh, area_eps: float = 0.0) -> PartMesh:
+    """Drop triangles with a repeated vertex index or an area <= ``area_eps``."""
+    f = mesh.faces
+    if len(f) == 0:
+        return mesh
+    distinct = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    keep = distinct & (triangle_areas(mesh.vertices, f) > area_eps)
+    return PartMesh(mesh.vertices, f[keep])
+
+
+def remove_unreferenced_vertices(mesh: PartMesh) -> PartMesh:
+    """Drop vertices no face uses (PartNet's ``new-*.obj`` carry the whole remeshed
+    vertex array), keeping the order of those that remain."""
+    used = np.zeros(len(mesh.vertices), dtype=bool)
+    used[mesh.faces.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    return PartMesh(mesh.vertices[used], remap[mesh.faces])
+
+
+def clean_mesh(mesh: PartMesh) -> PartMesh:
+    """Weld identical vertices, drop degenerate and duplicate (double-sided) triangles
+    and unreferenced vertices. Deterministic: the result depends only on the input."""
+    mesh = merge_duplicate_vertices(mesh)
+    mesh = remove_degenerate_faces(mesh)
+    mesh = remove_duplicate_faces(mesh)
+    return remove_unreferenced_vertices(mesh)
+
+
+def surface_area(mesh: PartMesh) -> float:
+    """Total triangle area of ``mesh``."""
+    return float(triangle_areas(mesh.vertices, mesh.faces).sum()) if len(mesh.faces) else 0.0
