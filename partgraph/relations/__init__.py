@@ -1,1 +1,1 @@
-"""Relations between sibling parts: symmetry (reflective, rotational, translational) and adjacency."""
+"""Relations between sibling parts: reflective, rotational, translational symmetry; adjacency."""
