@@ -1,0 +1,248 @@
+"""Distances between parts: exact surface-to-surface distance, point-to-surface
+distance and the minimal enclosing (bounding) sphere.
+
+Conventions (shared by the relations stage):
+
+* a part's surface is its triangles (after :func:`partgraph.geometry.mesh.clean_mesh`);
+  distances are between surfaces, not solids: a part strictly inside a closed part
+  is at the positive distance between the two surfaces;
+* two parts whose triangles touch or cross are at distance exactly 0;
+* **the bounding-sphere radius of a part** is the radius of the exact minimal
+  sphere enclosing all its vertices (:func:`bounding_sphere`). The relations stage
+  uses it as the part's scale: adjacency threshold ``0.05 * (r_a + r_b) / 2`` and
+  the scale of symmetry fitting errors.
+
+All lengths are in shape units.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import fcl
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from partgraph.geometry.mesh import clean_mesh
+from partgraph.hierarchy import PartMesh
+
+
+class EmptyMeshError(ValueError):
+    """A distance was asked for a mesh with no (non-degenerate) triangles."""
+
+
+# ---------------------------------------------------------------------------
+# Surface to surface (FCL bounding-volume hierarchies, exact triangle-triangle)
+
+
+def _clean_nonempty(mesh: PartMesh, name: str) -> PartMesh:
+    cleaned = clean_mesh(mesh)
+    if cleaned.is_empty:
+        raise EmptyMeshError(
+            f"{name} has no non-degenerate triangles ({len(mesh.faces)} faces,"
+            f" {len(mesh.vertices)} vertices): a surface distance needs a surface"
+        )
+    return cleaned
+
+
+def _bvh_object(mesh: PartMesh) -> fcl.CollisionObject:
+    """FCL collision object (OBB-RSS hierarchy) of a cleaned mesh in world frame."""
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
+    model.endModel()
+    return fcl.CollisionObject(model, fcl.Transform())
+
+
+def _bvh_distance(
+    obj_a: fcl.CollisionObject, obj_b: fcl.CollisionObject
+) -> tuple[float, np.ndarray, np.ndarray]:
+    request = fcl.DistanceRequest(enable_nearest_points=True)
+    result = fcl.DistanceResult()
+    d = fcl.distance(obj_a, obj_b, request, result)
+    # FCL reports 0 (or a negative sentinel) once two triangles intersect.
+    return max(float(d), 0.0), np.array(result.nearest_points[0]), np.array(
+        result.nearest_points[1]
+    )
+
+
+def closest_points(
+    mesh_a: PartMesh, mesh_b: PartMesh
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Exact smallest surface distance and a pair of closest points (3,), (3,) on
+    ``mesh_a`` and ``mesh_b``. Raises :class:`EmptyMeshError` for an empty mesh."""
+    a = _bvh_object(_clean_nonempty(mesh_a, "mesh_a"))
+    b = _bvh_object(_clean_nonempty(mesh_b, "mesh_b"))
+    return _bvh_distance(a, b)
+
+
+def surface_distance(mesh_a: PartMesh, mesh_b: PartMesh) -> float:
+    """Exact smallest distance between the triangle surfaces of two meshes.
+
+    0 when any two triangles touch or intersect. Uses FCL's bounding-volume
+    hierarchies with exact triangle-triangle distances (double precision).
+    Raises :class:`EmptyMeshError` (a ValueError) when a mesh has no triangles.
+    """
+    return closest_points(mesh_a, mesh_b)[0]
+
+
+def pairwise_surface_distances(meshes: list[PartMesh]) -> np.ndarray:
+    """(n, n) symmetric matrix of exact surface distances, zero diagonal.
+
+    Builds each mesh's hierarchy once and reuses it for all n (n - 1) / 2 pairs
+    (the sibling pairs of one parent). Raises :class:`EmptyMeshError` naming the
+    index of an empty mesh.
+    """
+    objects = [_bvh_object(_clean_nonempty(m, f"mesh {i}")) for i, m in enumerate(meshes)]
+    n = len(objects)
+    out = np.zeros((n, n))
+    for i, j in itertools.combinations(range(n), 2):
+        out[i, j] = out[j, i] = _bvh_distance(objects[i], objects[j])[0]
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Point to surface
+
+
+def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(M,) distance of each point (M, 3) to its own triangle (M, 3, 3), float64.
+
+    Inside the triangle's prism the distance is the plane distance; outside it the
+    closest point lies on the boundary, so it is the nearest of the three edges.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    normal = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", normal, normal)
+    # Barycentric test of the projection, via signed areas of the sub-triangles.
+    inside = nn > 0
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= np.einsum("ij,ij->i", np.cross(v - u, p - u), normal) >= 0
+    safe_nn = np.where(nn > 0, nn, 1.0)
+    plane = np.abs(np.einsum("ij,ij->i", p - a, normal)) / np.sqrt(safe_nn)
+    edge = np.minimum.reduce(
+        [_point_segment_distance(p, u, v) for u, v in ((a, b), (b, c), (c, a))]
+    )
+    return np.where(inside, plane, edge)
+
+
+def _point_segment_distance(p: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    d = v - u
+    dd = np.einsum("ij,ij->i", d, d)
+    t = np.einsum("ij,ij->i", p - u, d) / np.where(dd > 0, dd, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(p - (u + t[:, None] * d), axis=1)
+
+
+def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
+    """(M,) unsigned distance of each point (M, 3) to the triangle surface of ``mesh``.
+
+    Open3D's raycasting scene (float32) finds each point's closest triangle; the
+    distance to that triangle is then recomputed in float64, so the result is exact
+    up to the choice between near-tied triangles (~1e-7 of the shape scale).
+    """
+    import open3d as o3d  # heavy import, only needed here
+
+    cleaned = _clean_nonempty(mesh, "mesh")
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.zeros(0)
+    # Centre on the mesh so float32 keeps its precision for shapes far from the origin.
+    origin = cleaned.vertices.mean(axis=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor((cleaned.vertices - origin).astype(np.float32)),
+        o3d.core.Tensor(cleaned.faces.astype(np.uint32)),
+    )
+    query = o3d.core.Tensor((pts - origin).astype(np.float32))
+    primitive = scene.compute_closest_points(query)["primitive_ids"].numpy().astype(np.int64)
+    triangles = cleaned.vertices[cleaned.faces[primitive]]
+    return point_triangle_distance(pts, triangles)
+
+
+# ---------------------------------------------------------------------------
+# Minimal enclosing sphere
+
+
+def _hull_vertices(points: np.ndarray) -> np.ndarray:
+    """The points that can lie on the enclosing sphere: convex hull vertices (all
+    points when the hull is degenerate, e.g. flat or collinear input)."""
+    if len(points) <= 4:
+        return points
+    try:
+        return points[ConvexHull(points).vertices]
+    except QhullError:
+        return np.unique(points, axis=0)
+
+
+def _circumsphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Smallest sphere through all of 1-4 points (centre in their affine hull), or
+    None when they are affinely dependent (then a smaller subset decides)."""
+    p0 = points[0]
+    if len(points) == 1:
+        return p0.copy(), 0.0
+    a = points[1:] - p0
+    gram = a @ a.T
+    rhs = 0.5 * np.einsum("ij,ij->i", a, a)
+    # Reject near-singular systems relative to the subset's size.
+    if abs(np.linalg.det(gram)) <= 1e-20 * np.max(np.abs(gram)) ** len(a):
+        return None
+    center = p0 + np.linalg.solve(gram, rhs) @ a
+    return center, float(np.linalg.norm(points - center, axis=1).max())
+
+
+def _small_ball(support: list[np.ndarray], new: np.ndarray) -> tuple[list, np.ndarray, float]:
+    """Minimal ball of ``support`` (<= 4 points) plus ``new``, which must lie on its
+    boundary; brute force over the subsets containing ``new``."""
+    others = np.array(support).reshape(-1, 3)
+    every = np.vstack([others, new[None]])
+    scale = float(np.ptp(every, axis=0).max()) or 1.0
+    best: tuple[list, np.ndarray, float] | None = None
+    for k in range(0, min(len(others), 3) + 1):
+        for subset in itertools.combinations(range(len(others)), k):
+            chosen = np.vstack([others[list(subset)], new[None]])
+            sphere = _circumsphere(chosen)
+            if sphere is None:
+                continue
+            center, radius = sphere
+            if best is not None and radius >= best[2]:
+                continue
+            if np.linalg.norm(every - center, axis=1).max() <= radius + 1e-12 * scale:
+                best = (list(chosen), center, radius)
+    if best is None:  # numerically impossible for distinct points; be safe anyway
+        center = 0.5 * (every.min(axis=0) + every.max(axis=0))
+        best = (list(every), center, float(np.linalg.norm(every - center, axis=1).max()))
+    return best
+
+
+def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Exact minimal enclosing sphere of ``points`` (N, 3): centre (3,), radius.
+
+    This radius is the project's **bounding-sphere radius** of a part (see the
+    module docstring). Works on the convex hull vertices; a pivoting scheme keeps a
+    support set of at most 4 points, repeatedly adds the farthest point and
+    re-solves the small problem exactly, so the radius grows strictly until every
+    point is inside (to 1e-12 of the point-set scale). Degenerate input (one point,
+    collinear, flat) is fine; an empty array raises ValueError.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError("bounding_sphere of an empty point set")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("bounding_sphere: points must be finite")
+    candidates = _hull_vertices(pts)
+    scale = float(np.ptp(candidates, axis=0).max()) or 1.0
+    # Start from the point farthest from the centroid: it is always on the sphere
+    # of some optimal support set, so the search starts close.
+    first = candidates[np.argmax(np.linalg.norm(candidates - candidates.mean(axis=0), axis=1))]
+    support, center, radius = [first], first.copy(), 0.0
+    for _ in range(10 * len(candidates) + 10):
+        dist = np.linalg.norm(candidates - center, axis=1)
+        far = int(np.argmax(dist))
+        if dist[far] <= radius + 1e-12 * scale:
+            break
+        support, center, radius = _small_ball(support, candidates[far])
+    # Report the radius that truly contains every input point.
+    radius = float(np.linalg.norm(pts - center, axis=1).max())
+    return center, radius
