@@ -270,6 +270,8 @@ class Shape:
     root: Part
     anno_id: str = ""
     category: str = ""
+    notes: list[str] = field(default_factory=list)
+    """What a reader noticed but tolerated (e.g. geometry no child covers)."""
 
     def __post_init__(self) -> None:
         self.reindex()

@@ -1,0 +1,72 @@
+"""A small Wavefront OBJ reader for part meshes: positions and faces only.
+
+PartNet's part files are plain OBJ (``v`` / ``f`` lines, optional ``vt``/``vn``
+indices, ``o``/``g``/``usemtl`` lines that carry no geometry). Reading them
+directly is faster than a general scene loader and lets every failure name the
+file and line. Polygons are fan-triangulated; negative (relative) indices are
+resolved.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from partgraph.hierarchy import PartMesh
+
+
+class ObjParseError(ValueError):
+    """An OBJ file could not be parsed; the message names the file and line."""
+
+
+def _face_indices(fields: list[str], vertex_count: int, where: str) -> list[int]:
+    indices = []
+    for token in fields:
+        head = token.split("/", 1)[0]
+        try:
+            index = int(head)
+        except ValueError:
+            raise ObjParseError(f"{where}: bad face index {token!r}") from None
+        index = index - 1 if index > 0 else vertex_count + index
+        if not 0 <= index < vertex_count:
+            raise ObjParseError(f"{where}: face index {token!r} out of range")
+        indices.append(index)
+    return indices
+
+
+def parse_obj(text: str, source: str = "<obj>") -> PartMesh:
+    """Mesh from OBJ text: vertices (V, 3) float64, faces (F, 3) int64 (fan-triangulated)."""
+    vertices: list[list[float]] = []
+    faces: list[tuple[int, int, int]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if line.startswith("v "):
+            fields = line.split()
+            try:
+                vertices.append([float(fields[1]), float(fields[2]), float(fields[3])])
+            except (IndexError, ValueError):
+                raise ObjParseError(f"{source}:{lineno}: bad vertex line {line!r}") from None
+        elif line.startswith("f "):
+            idx = _face_indices(line.split()[1:], len(vertices), f"{source}:{lineno}")
+            if len(idx) < 3:
+                raise ObjParseError(f"{source}:{lineno}: a face needs 3 vertices")
+            faces.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
+    return PartMesh(
+        np.array(vertices, dtype=np.float64).reshape(-1, 3),
+        np.array(faces, dtype=np.int64).reshape(-1, 3),
+    )
+
+
+def read_obj(path: str | os.PathLike) -> PartMesh:
+    """Read an OBJ file (UTF-8, undecodable bytes replaced)."""
+    path = Path(path)
+    with open(path, encoding="utf-8", errors="replace") as f:
+        return parse_obj(f.read(), str(path))
+
+
+def write_obj_text(mesh: PartMesh) -> str:
+    """OBJ text of a mesh, coordinates with ``repr`` so they round-trip exactly."""
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in mesh.vertices.tolist()]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in mesh.faces.tolist()]
+    return "\n".join(lines) + "\n"
