@@ -15,3 +15,6 @@ def cli() -> None:
 
 
 # Commands register here, one line each, in pipeline order.
+from cli.export import export_command  # noqa: E402
+
+cli.add_command(export_command)
