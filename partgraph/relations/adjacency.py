@@ -1,0 +1,42 @@
+"""Adjacency between two parts: exact smallest surface distance below a threshold.
+
+The rule (StructureNet paper): parts a and b are adjacent when their smallest
+surface-to-surface distance is below ``ratio * (r_a + r_b) / 2``, r the
+bounding-sphere radius (:func:`partgraph.geometry.distance.bounding_sphere`).
+Distances are exact (FCL triangle-triangle) and 0 for touching or crossing
+parts. Pairs whose bounding spheres are already farther apart than the
+threshold are decided without the exact query (the sphere gap is a lower bound
+of the distance).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from partgraph.geometry.distance import _bvh_distance
+from partgraph.relations.features import PartGeometry
+
+
+def adjacency_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
+    """The adjacency threshold (shape units) of a pair: ``ratio`` x mean sphere radius."""
+    return ratio * (a.radius + b.radius) / 2.0
+
+
+def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
+    """Lower bound (shape units) of the surface distance: the gap between the two
+    bounding spheres (0 when they overlap)."""
+    gap = np.linalg.norm(a.sphere_center - b.sphere_center) - a.radius - b.radius
+    return max(float(gap), 0.0)
+
+
+def exact_distance(a: PartGeometry, b: PartGeometry) -> float:
+    """Exact smallest surface distance (shape units); 0 when the parts touch or cross."""
+    return _bvh_distance(a.bvh(), b.bvh())[0]
+
+
+def adjacency_distance(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:
+    """The exact distance when it is below ``threshold``, else None (not adjacent)."""
+    if sphere_gap(a, b) >= threshold:
+        return None
+    distance = exact_distance(a, b)
+    return distance if distance < threshold else None

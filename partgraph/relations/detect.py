@@ -1,0 +1,158 @@
+"""Relation edges between the children of every parent of a shape.
+
+:func:`detect_sibling_relations` takes the meshes and labels of one parent's
+children and returns :class:`partgraph.hierarchy.Edge` objects (a -> b once, a < b,
+indices into the list); :func:`annotate_relations` does it for every parent of a
+:class:`partgraph.hierarchy.Shape` from the children's subtree meshes.
+
+Rules (StructureNet paper; FORMATS.md for the params):
+
+* ``ADJ``: exact smallest surface distance < ``adj_ratio`` x mean bounding-sphere
+  radius of the two parts; ``dist`` = that distance;
+* ``REF_SYM``, ``ROT_SYM``, ``TRANS_SYM``: a transform of that type maps a onto b
+  with fitting error < ``sym_ratio`` x the same mean radius; ``dist`` = the error
+  (shape units; :func:`partgraph.relations.symmetry.fitting_error`). By default
+  only children with the same label are tested (``same_label_only``).
+
+Edges come sorted by (part_a, part_b, type in :data:`EDGE_TYPES` order), so the
+output is deterministic. Children without geometry get no edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
+from partgraph.relations.adjacency import adjacency_distance, adjacency_threshold
+from partgraph.relations.features import PartGeometry, prepare_part
+from partgraph.relations.symmetry import SYMMETRY_TYPES, FitSettings, fit_symmetry
+
+
+class RelationError(ValueError):
+    """Relations could not be computed; the message names the shape and the part."""
+
+
+@dataclass(frozen=True)
+class RelationConfig:
+    """Thresholds and effort of relation detection.
+
+    ``adj_ratio`` / ``sym_ratio``: thresholds as fractions of the mean
+    bounding-sphere radius of the pair. ``same_label_only``: test symmetry only
+    between siblings with the same label (StructureNet's rule). ``types``: which
+    relation types to detect. ``samples`` and ``seed``: surface samples drawn per
+    part for fitting. ``fit``: the transform search knobs.
+    """
+
+    adj_ratio: float = 0.05
+    sym_ratio: float = 0.05
+    same_label_only: bool = True
+    types: tuple[str, ...] = EDGE_TYPES
+    samples: int = 512
+    seed: int = 0
+    fit: FitSettings = field(default_factory=FitSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("adj_ratio", "sym_ratio"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"RelationConfig.{name} must be a positive number, got {value!r}")
+        unknown = [t for t in self.types if t not in EDGE_TYPES]
+        if unknown:
+            raise ValueError(f"RelationConfig.types: unknown {unknown}; expected {EDGE_TYPES}")
+        if self.samples < 16:
+            raise ValueError(f"RelationConfig.samples must be at least 16, got {self.samples}")
+
+
+def symmetry_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
+    """The symmetry threshold (shape units) of a pair: ``ratio`` x mean sphere radius."""
+    return ratio * (a.radius + b.radius) / 2.0
+
+
+def pair_relations(
+    a: PartGeometry, b: PartGeometry, test_symmetry: bool, config: RelationConfig
+) -> list[tuple[str, tuple[float, ...], float]]:
+    """(type, params, dist) of every relation that holds from part a to part b."""
+    found = []
+    if "ADJ" in config.types:
+        distance = adjacency_distance(a, b, adjacency_threshold(a, b, config.adj_ratio))
+        if distance is not None:
+            found.append(("ADJ", (), distance))
+    if not test_symmetry:
+        return found
+    threshold = symmetry_threshold(a, b, config.sym_ratio)
+    # A mirror image, rotated or moved copy has the same bounding sphere; if the
+    # radii differ by more than the tolerance no symmetry can pass.
+    if abs(a.radius - b.radius) > 2.0 * threshold:
+        return found
+    for kind in SYMMETRY_TYPES:
+        if kind not in config.types:
+            continue
+        fit = fit_symmetry(kind, a, b, threshold, config.fit)
+        if fit is not None and fit.error < threshold:
+            found.append((kind, fit.params, fit.error))
+    return found
+
+
+def detect_from_geometry(
+    parts: list[PartGeometry | None], labels: list[str], config: RelationConfig
+) -> list[Edge]:
+    """Edges between prepared parts (None: a part without geometry, no edges)."""
+    edges = []
+    for i in range(len(parts)):
+        for j in range(i + 1, len(parts)):
+            if parts[i] is None or parts[j] is None:
+                continue
+            symmetric = not config.same_label_only or labels[i] == labels[j]
+            for kind, params, dist in pair_relations(parts[i], parts[j], symmetric, config):
+                edges.append(Edge(i, j, kind, params, dist))
+    order = {t: k for k, t in enumerate(EDGE_TYPES)}
+    return sorted(edges, key=lambda e: (e.part_a, e.part_b, order[e.type]))
+
+
+def detect_sibling_relations(
+    meshes: list[PartMesh],
+    labels: list[str],
+    config: RelationConfig | None = None,
+    boxes: list[Box | None] | None = None,
+) -> list[Edge]:
+    """Relation edges between sibling parts.
+
+    ``meshes`` (one per sibling, the part's full geometry) and ``labels`` are
+    parallel lists; ``boxes`` optionally gives already fitted boxes (else they are
+    fitted here). Returns edges a -> b (a < b, indices into the lists) sorted by
+    (a, b, type). Raises ValueError when the lists differ in length.
+    """
+    config = config or RelationConfig()
+    if len(meshes) != len(labels):
+        raise ValueError(f"{len(meshes)} meshes but {len(labels)} labels")
+    if boxes is not None and len(boxes) != len(meshes):
+        raise ValueError(f"{len(meshes)} meshes but {len(boxes)} boxes")
+    parts = [
+        prepare_part(m, config.samples, config.seed, boxes[i] if boxes else None)
+        for i, m in enumerate(meshes)
+    ]
+    return detect_from_geometry(parts, labels, config)
+
+
+def annotate_relations(shape: Shape, config: RelationConfig | None = None) -> None:
+    """Set ``part.edges`` on every part of ``shape`` (empty on leaves and on parents
+    with fewer than two children with geometry), from the children's subtree
+    meshes. Boxes already on the children are reused. Deterministic."""
+    config = config or RelationConfig()
+    for parent in shape.parts():
+        if len(parent.children) < 2:
+            parent.edges = []
+            continue
+        parts = []
+        for child in parent.children:
+            try:
+                parts.append(
+                    prepare_part(child.subtree_mesh(), config.samples, config.seed, child.box)
+                )
+            except ValueError as exc:
+                raise RelationError(
+                    f"shape {shape.name}, part {child.id} ({child.full_label}): {exc}"
+                ) from exc
+        parent.edges = detect_from_geometry(parts, [c.label for c in parent.children], config)

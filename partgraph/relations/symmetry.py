@@ -1,0 +1,404 @@
+"""Symmetry between two parts: reflection, rotation or translation mapping part a onto b.
+
+A transform is a pair (M (3, 3), t (3,)) acting as ``x -> M x + t`` on points (N, 3).
+For a pair of parts (a, b) the relation holds when ``T(a) ~ b``; the params follow
+StructureNet's layout and conventions (FORMATS.md):
+
+* ``TRANS_SYM``: translation (3): ``b = a + t``;
+* ``REF_SYM``: a point on the mirror plane (the midpoint of the two centroids
+  projected onto it) (3) and the unit plane normal (3), oriented from a to b;
+* ``ROT_SYM``: pivot (3), unit axis (3), angle in radians in (0, pi]:
+  ``b = Rot(axis, angle) (a - pivot) + pivot``; the pivot is the point of the axis
+  closest to the midpoint of the two centroids.
+
+How a transform is found (see :func:`fit_symmetry`): candidates come from the two
+parts' centroids and frames (the fitted box and the exact principal axes, every
+signed axis pairing whose extents agree), are ranked by a cheap sample-based
+score, and the best few are refined by a short point-to-plane ICP on both
+parts' samples, projected after every step onto the symmetry type (a pure
+translation, a reflection, or a rotation without screw motion).
+
+The fitting error (:func:`fitting_error`) is measured against the surfaces, not
+against a second sample: the larger of the two directions' ``quantile``-th
+percentile of exact point-to-surface distances (samples of a mapped onto the
+surface of b, samples of b mapped back onto the surface of a). True symmetries
+score ~0 whatever the sampling seed or tessellation; a part that is longer than
+its partner leaves a whole region of points off the partner's surface, which a
+high percentile sees and a mean over all points dilutes.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from partgraph.relations.features import PartGeometry
+
+SYMMETRY_TYPES: tuple[str, ...] = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
+
+
+def _signed_permutations() -> list[tuple[np.ndarray, tuple[int, ...]]]:
+    """The 48 signed permutation matrices D (3, 3) with the axis pairing they make:
+    column i of D has its one non-zero entry in row ``perm[i]``."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            d = np.zeros((3, 3))
+            for i in range(3):
+                d[perm[i], i] = signs[i]
+            out.append((d, perm))
+    return out
+
+
+_SIGNED_PERMUTATIONS = _signed_permutations()
+
+
+@dataclass(frozen=True)
+class SymmetryFit:
+    """A fitted symmetry: ``type``, transform ``matrix`` (3, 3) and ``translation``
+    (3,) mapping part a onto part b, StructureNet ``params`` and the fitting
+    ``error`` (shape units, see :func:`fitting_error`)."""
+
+    type: str
+    matrix: np.ndarray
+    translation: np.ndarray
+    params: tuple[float, ...]
+    error: float
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Knobs of the transform search (defaults suit PartNet-scale parts).
+
+    ``icp_points`` samples of each part drive the refinement, ``error_points`` the
+    exact error; ``candidates`` frame candidates are refined per type; rotations
+    by less than ``min_rotation`` radians are left to translation.
+    """
+
+    icp_points: int = 96
+    icp_iterations: int = 8
+    error_points: int = 256
+    quantile: float = 0.9
+    candidates: int = 3
+    extent_tolerance: float = 0.15
+    min_rotation: float = np.radians(5.0)
+
+
+# ---------------------------------------------------------------------------
+# Transforms
+
+
+def apply_transform(matrix: np.ndarray, translation: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) points mapped by ``x -> M x + t``."""
+    return points @ matrix.T + translation
+
+
+def invert_transform(matrix: np.ndarray, translation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of an orthogonal transform (M, t)."""
+    return matrix.T, -matrix.T @ translation
+
+
+def _small_rotation(omega: np.ndarray) -> np.ndarray:
+    """Rotation (3, 3) by the rotation vector ``omega`` (Rodrigues)."""
+    angle = float(np.linalg.norm(omega))
+    if angle < 1e-15:
+        return np.eye(3)
+    k = omega / angle
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
+
+
+def rotation_axis_angle(rotation: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit axis (3,) and angle in [0, pi] of a rotation matrix (3, 3).
+
+    At angle pi the axis sign is free; it is chosen with its largest component
+    positive so the result is deterministic.
+    """
+    w = np.array(
+        [
+            rotation[2, 1] - rotation[1, 2],
+            rotation[0, 2] - rotation[2, 0],
+            rotation[1, 0] - rotation[0, 1],
+        ]
+    )
+    cos = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
+    sin = np.linalg.norm(w) / 2.0
+    angle = float(np.arctan2(sin, cos))
+    if sin > 1e-6:
+        return w / (2.0 * sin), angle
+    if cos > 0:
+        return np.array([0.0, 0.0, 1.0]), 0.0
+    # Angle ~pi: R + I = 2 u u^T, so the axis is its dominant column.
+    values, vectors = np.linalg.eigh((rotation + np.eye(3)) / 2.0)
+    axis = vectors[:, np.argmax(values)]
+    return (axis if axis[np.argmax(np.abs(axis))] > 0 else -axis), float(np.pi)
+
+
+def axis_angle_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation (3, 3) by ``angle`` radians about the unit ``axis`` (right-hand rule)."""
+    return _small_rotation(np.asarray(axis, dtype=np.float64) * angle)
+
+
+def reflection_transform(point: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, t) of the mirror through the plane with ``point`` and unit ``normal``."""
+    n = np.asarray(normal, dtype=np.float64)
+    matrix = np.eye(3) - 2.0 * np.outer(n, n)
+    return matrix, 2.0 * np.dot(n, point) * n
+
+
+def rotation_transform(
+    pivot: np.ndarray, axis: np.ndarray, angle: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(M, t) of the rotation by ``angle`` about the line through ``pivot`` along ``axis``."""
+    matrix = axis_angle_rotation(axis, angle)
+    return matrix, pivot - matrix @ pivot
+
+
+def _project(kind: str, matrix: np.ndarray, translation: np.ndarray):
+    """Nearest transform of the given symmetry type to an orthogonal (M, t)."""
+    if kind == "TRANS_SYM":
+        return np.eye(3), translation
+    if kind == "REF_SYM":
+        values, vectors = np.linalg.eigh((matrix + matrix.T) / 2.0)
+        n = vectors[:, 0]  # eigenvalue ~ -1: the mirror normal
+        return np.eye(3) - 2.0 * np.outer(n, n), np.dot(translation, n) * n
+    axis, _ = rotation_axis_angle(matrix)
+    # A rotation moves nothing along its axis; drop the screw component.
+    return matrix, translation - np.dot(translation, axis) * axis
+
+
+def symmetry_params(
+    kind: str, matrix: np.ndarray, translation: np.ndarray, a: PartGeometry, b: PartGeometry
+) -> tuple[float, ...]:
+    """StructureNet params (module docstring) of a transform already of type ``kind``."""
+    mid = (a.centroid + b.centroid) / 2.0
+    if kind == "TRANS_SYM":
+        return tuple(translation.tolist())
+    if kind == "REF_SYM":
+        values, vectors = np.linalg.eigh((matrix + matrix.T) / 2.0)
+        n = vectors[:, 0]
+        if np.dot(n, b.centroid - a.centroid) < 0 or (
+            np.allclose(a.centroid, b.centroid) and n[np.argmax(np.abs(n))] < 0
+        ):
+            n = -n
+        offset = np.dot(translation, n) / 2.0  # the plane is n . x = offset
+        point = mid - (np.dot(n, mid) - offset) * n
+        return tuple(point.tolist()) + tuple(n.tolist())
+    axis, angle = rotation_axis_angle(matrix)
+    # Pivot: any solution of (I - R) p = t (least squares is exact for a pure
+    # rotation), moved along the axis to the point nearest the centroids' midpoint.
+    pivot = np.linalg.lstsq(np.eye(3) - matrix, translation, rcond=None)[0]
+    pivot = pivot + np.dot(mid - pivot, axis) * axis
+    return tuple(pivot.tolist()) + tuple(axis.tolist()) + (angle,)
+
+
+def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(M, t) of StructureNet params of type ``kind`` (inverse of :func:`symmetry_params`)."""
+    p = np.asarray(params, dtype=np.float64)
+    if kind == "TRANS_SYM":
+        return np.eye(3), p[:3]
+    if kind == "REF_SYM":
+        return reflection_transform(p[:3], p[3:6] / np.linalg.norm(p[3:6]))
+    if kind == "ROT_SYM":
+        return rotation_transform(p[:3], p[3:6] / np.linalg.norm(p[3:6]), float(p[6]))
+    raise ValueError(f"{kind!r} is not a symmetry type; expected one of {SYMMETRY_TYPES}")
+
+
+# ---------------------------------------------------------------------------
+# Errors
+
+
+def fitting_error(
+    a: PartGeometry,
+    b: PartGeometry,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+    points: int = 256,
+    quantile: float = 0.9,
+) -> float:
+    """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
+
+    The larger of: the ``quantile`` of exact distances from a's samples, mapped, to
+    b's surface; and the same from b's samples, mapped back, to a's surface.
+    """
+    forward = b.surface_distance_to(apply_transform(matrix, translation, a.samples[:points]))
+    inv_m, inv_t = invert_transform(matrix, translation)
+    backward = a.surface_distance_to(apply_transform(inv_m, inv_t, b.samples[:points]))
+    return float(max(np.quantile(forward, quantile), np.quantile(backward, quantile)))
+
+
+def quick_scores(
+    a: PartGeometry,
+    b: PartGeometry,
+    transforms: list[tuple[np.ndarray, np.ndarray]],
+    count: int,
+) -> np.ndarray:
+    """(C,) cheap two-sided scores of candidate transforms, on the KD-trees of the
+    samples: the mean distance to the nearest sample less the sample spacing, the
+    larger direction (a true symmetry scores <= ~0, a far-off candidate about its
+    misfit). All candidates go through the trees in one batched query."""
+    if not transforms:
+        return np.zeros(0)
+    mats = np.stack([m for m, _ in transforms])
+    trans = np.stack([t for _, t in transforms])
+    inv_mats = np.transpose(mats, (0, 2, 1))
+    inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans)
+    fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
+    bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
+    fwd, _ = b.tree.query(fwd_pts.reshape(-1, 3))
+    bwd, _ = a.tree.query(bwd_pts.reshape(-1, 3))
+    n = len(transforms)
+    spacing = np.sqrt(max(a.area, b.area) / len(a.samples))
+    return np.maximum(fwd.reshape(n, -1).mean(axis=1), bwd.reshape(n, -1).mean(axis=1)) - spacing
+
+
+# ---------------------------------------------------------------------------
+# Candidates and refinement
+
+
+def frame_candidates(
+    a: PartGeometry, b: PartGeometry, tolerance: float = 0.15
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Orthogonal transforms (M, t) taking a's frames onto b's.
+
+    For each frame kind (principal axes, fitted box) and each signed pairing of
+    axes whose vertex extents agree within ``tolerance`` of the larger extent:
+    ``M = F_b D F_a^T`` and ``t`` maps a's centroid onto b's. Proper and improper
+    (mirror) transforms are both returned.
+    """
+    out = []
+    for (frame_a, ext_a), (frame_b, ext_b) in zip(a.frames, b.frames, strict=True):
+        scale = max(float(ext_a.max()), float(ext_b.max()), 1e-12)
+        for d, perm in _SIGNED_PERMUTATIONS:
+            if np.max(np.abs(ext_a - ext_b[list(perm)])) > tolerance * scale:
+                continue
+            matrix = frame_b @ d @ frame_a.T
+            out.append((matrix, b.centroid - matrix @ a.centroid))
+    return out
+
+
+def _icp_rows(
+    points: np.ndarray, targets: np.ndarray, normals: np.ndarray, centre: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised point-to-plane rows (K, 6) and residuals (K,) for a small motion
+    ``x -> R (x - centre) + centre + delta`` (rotation vector, then delta)."""
+    residual = np.einsum("ij,ij->i", points - targets, normals)
+    rows = np.hstack([np.cross(points - centre, normals), normals])
+    return rows, residual
+
+
+def refine(
+    kind: str,
+    a: PartGeometry,
+    b: PartGeometry,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+    settings: FitSettings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Short symmetric point-to-plane ICP from (M, t), constrained to ``kind``.
+
+    Both directions enter the least squares (a's samples against b's sample
+    planes, and b's samples against a's planes carried forward), so a part
+    cannot slide into a larger partner; the worst 20% of pairs are ignored each
+    step. After each step the transform is projected back onto the type.
+    """
+    count = settings.icp_points
+    src_a, src_b = a.samples[:count], b.samples[:count]
+    centre = b.centroid
+    matrix, translation = _project(kind, matrix, translation)
+    for _ in range(settings.icp_iterations):
+        x = apply_transform(matrix, translation, src_a)
+        _, ia = b.tree.query(x)
+        rows_f, res_f = _icp_rows(x, b.samples[ia], b.normals[ia], centre)
+        inv_m, inv_t = invert_transform(matrix, translation)
+        _, ib = a.tree.query(apply_transform(inv_m, inv_t, src_b))
+        # a's nearest planes, carried into b's space, against b's fixed samples.
+        moved = apply_transform(matrix, translation, a.samples[ib])
+        rows_b, res_b = _icp_rows(src_b, moved, a.normals[ib] @ matrix.T, centre)
+        res_b = -res_b  # residual is (moving plane point - fixed point) . n
+        rows = np.vstack([rows_f, rows_b])
+        res = np.concatenate([res_f, res_b])
+        magnitude = np.abs(res)
+        cut = np.partition(magnitude, int(0.8 * (len(res) - 1)))[int(0.8 * (len(res) - 1))]
+        keep = magnitude <= cut
+        rows, res = rows[keep], res[keep]
+        if kind == "TRANS_SYM":
+            step = np.zeros(6)
+            step[3:] = np.linalg.lstsq(rows[:, 3:], -res, rcond=None)[0]
+        else:
+            step = np.linalg.lstsq(rows, -res, rcond=None)[0]
+        rot = _small_rotation(step[:3])
+        matrix = rot @ matrix
+        translation = rot @ (translation - centre) + centre + step[3:]
+        matrix, translation = _project(kind, matrix, translation)
+        # Converged once a step moves the part by less than 1e-5 of its radius.
+        if np.linalg.norm(step[:3]) + np.linalg.norm(step[3:]) / a.radius < 1e-5:
+            break
+    return matrix, translation
+
+
+def _candidates_for(
+    kind: str, a: PartGeometry, b: PartGeometry, settings: FitSettings
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Starting transforms of one type with their quick scores, best first (at most
+    ``settings.candidates``)."""
+    if kind == "TRANS_SYM":
+        pool = [(np.eye(3), b.centroid - a.centroid)]
+    else:
+        frames = frame_candidates(a, b, settings.extent_tolerance)
+        if kind == "REF_SYM":
+            pool = [(m, t) for m, t in frames if np.linalg.det(m) < 0]
+            offset = b.centroid - a.centroid
+            if np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
+                # The bisector of the centroids: exact for an exact mirror pair.
+                bisector = reflection_transform(
+                    (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
+                )
+                pool.insert(0, bisector)
+        else:
+            pool = [
+                (m, t)
+                for m, t in frames
+                if np.linalg.det(m) > 0 and rotation_axis_angle(m)[1] >= settings.min_rotation
+            ]
+    # Frame-to-frame candidates can be screw motions or glide reflections; only
+    # their nearest transform of the requested type is a candidate.
+    pool = [_project(kind, m, t) for m, t in pool]
+    scores = quick_scores(a, b, pool, min(settings.icp_points, 48))
+    order = sorted(range(len(pool)), key=lambda i: (scores[i], i))
+    return [(*pool[i], float(scores[i])) for i in order[: settings.candidates]]
+
+
+def fit_symmetry(
+    kind: str,
+    a: PartGeometry,
+    b: PartGeometry,
+    threshold: float,
+    settings: FitSettings | None = None,
+) -> SymmetryFit | None:
+    """Best transform of type ``kind`` mapping part a onto part b, or None when no
+    candidate exists (e.g. no axis pairing fits). ``threshold`` (shape units) only
+    steers effort: refinement stops at the first fit well below it, and candidates
+    whose cheap score is far above it skip the exact error."""
+    if kind not in SYMMETRY_TYPES:
+        raise ValueError(f"{kind!r} is not a symmetry type; expected one of {SYMMETRY_TYPES}")
+    settings = settings or FitSettings()
+    best: SymmetryFit | None = None
+    for matrix, translation, score in _candidates_for(kind, a, b, settings):
+        # A candidate that already lies on the partner (exact copies) needs no ICP.
+        if score > 0.05 * threshold:
+            matrix, translation = refine(kind, a, b, matrix, translation, settings)
+            if kind == "ROT_SYM" and rotation_axis_angle(matrix)[1] < settings.min_rotation:
+                continue  # refined into a translation
+            score = quick_scores(a, b, [(matrix, translation)], settings.icp_points)[0]
+            if score > 3.0 * threshold:
+                continue
+        error = fitting_error(a, b, matrix, translation, settings.error_points, settings.quantile)
+        if best is None or error < best.error:
+            params = symmetry_params(kind, matrix, translation, a, b)
+            best = SymmetryFit(kind, matrix, translation, params, error)
+        if error < 0.25 * threshold:
+            break
+    return best
