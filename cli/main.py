@@ -18,3 +18,6 @@ def cli() -> None:
 from cli.export import export_command  # noqa: E402
 
 cli.add_command(export_command)
+from cli.fixtures import make_fixtures_command  # noqa: E402
+
+cli.add_command(make_fixtures_command)
