@@ -18,6 +18,9 @@ def cli() -> None:
 from cli.export import export_command  # noqa: E402
 
 cli.add_command(export_command)
+from cli.dataset import build_dataset_command  # noqa: E402
+
+cli.add_command(build_dataset_command)
 from cli.fixtures import make_fixtures_command  # noqa: E402
 
 cli.add_command(make_fixtures_command)

@@ -1,0 +1,30 @@
+"""``build-dataset``: PartNet shape folders -> a StructureNet-format dataset.
+
+Per shape (:mod:`partgraph.dataset.build`): read, box every node, sample every
+node, detect sibling relations, write. Per run (:mod:`partgraph.dataset.runner`):
+pick shapes by category, skip written ones, run on a process pool or Dask, then
+(:mod:`partgraph.dataset.stats`, :mod:`partgraph.dataset.splits`) write split
+lists, semantics, ``stats.json`` and ``report.jsonl`` from what is on disk.
+"""
+
+from partgraph.dataset.build import STAGES, process_shape
+from partgraph.dataset.config import BuildConfig, BuildConfigError, ShapeTask, parse_shard
+from partgraph.dataset.runner import (
+    BuildSummary,
+    DaskUnavailableError,
+    build_dataset,
+    merge_dataset,
+)
+
+__all__ = [
+    "STAGES",
+    "BuildConfig",
+    "BuildConfigError",
+    "BuildSummary",
+    "DaskUnavailableError",
+    "ShapeTask",
+    "build_dataset",
+    "merge_dataset",
+    "parse_shard",
+    "process_shape",
+]

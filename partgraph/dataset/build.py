@@ -1,0 +1,191 @@
+"""The per-shape work of ``build-dataset``: read -> box -> sample -> relations -> write.
+
+:func:`process_shape` runs the five stages on one :class:`ShapeTask` and returns a
+small record (status, reader notes, error, seconds per stage). It is the one
+function the in-process loop, the process pool and Dask all run. A bad shape
+never raises out of it: its error becomes a ``failed`` record.
+
+Write order is points (npz), then the build record, then the hierarchy (JSON):
+every file goes to a temporary name and is renamed, so the JSON on disk means the
+shape is complete, and a run killed at any moment leaves no half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from partgraph.dataset.config import ShapeTask
+from partgraph.hierarchy import Part, Shape
+from partgraph.io.atomic import write_text_atomic
+from partgraph.io.partnet import PartNetError, read_partnet_shape
+from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
+
+STAGES: tuple[str, ...] = ("read", "box", "sample", "relations", "write")
+RECORDS_DIR = ".partgraph-build"
+"""Folder under the output root holding one build record per shape (status, notes, timing)."""
+
+
+class StageError(Exception):
+    """A stage failed on a shape; ``stage``, ``node`` and ``reason`` are kept for the report."""
+
+    def __init__(self, stage: str, node: str | None, reason: str, kind: str) -> None:
+        self.stage, self.node, self.reason, self.kind = stage, node, reason, kind
+        super().__init__(f"{stage}: {reason}")
+
+
+def record_path(out: str | Path, category: str, anno_id: str) -> Path:
+    """``<out>/.partgraph-build/<category lower-cased>/<anno_id>.json``."""
+    return Path(out) / RECORDS_DIR / category.lower() / f"{anno_id}.json"
+
+
+def shape_paths(out: str | Path, category: str, anno_id: str) -> tuple[Path, Path]:
+    """(hierarchy JSON, points npz) of one shape in the dataset."""
+    return hier_dir(out, category) / f"{anno_id}.json", geo_dir(out, category) / f"{anno_id}.npz"
+
+
+def is_written(out: str | Path, category: str, anno_id: str) -> bool:
+    """A shape is written when its JSON exists (it is renamed into place last)."""
+    return shape_paths(out, category, anno_id)[0].is_file()
+
+
+# ---------------------------------------------------------------------------
+# Stages: each takes the shape and fills one kind of field in every part.
+
+
+def read_stage(task: ShapeTask) -> Shape:
+    """The shape folder as a :class:`Shape` whose parts carry their meshes."""
+    shape = read_partnet_shape(task.folder)
+    shape.anno_id = task.anno_id
+    shape.category = task.category
+    return shape
+
+
+def _node_name(part: Part) -> str:
+    return f"{part.partnet_id} ({part.full_label})"
+
+
+def box_stage(shape: Shape) -> None:
+    """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree."""
+    from partgraph.geometry.obb import fit_obb
+
+    for part in shape.parts():
+        vertices = part.subtree_mesh().vertices
+        try:
+            part.box = fit_obb(vertices)
+        except ValueError as exc:
+            raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
+
+
+def sample_stage(shape: Shape, count: int, seed: int) -> None:
+    """Set ``part.points`` (count, 3): area-uniform samples of each part's subtree surface."""
+    from partgraph.geometry.sampling import sample_shape
+
+    points = np.asarray(sample_shape(shape, count, seed))
+    for part in shape.parts():
+        part.points = points[part.id]
+
+
+def relations_stage(shape: Shape) -> None:
+    """Set ``part.edges`` on every parent: relations between its children."""
+    from partgraph.relations.detect import RelationConfig, annotate_relations
+
+    annotate_relations(shape, RelationConfig())
+
+
+def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
+    """Write the npz, then the build record, then the JSON (see the module docstring)."""
+    start = time.perf_counter()
+    json_path, npz_path = shape_paths(out, shape.category, shape.anno_id)
+    shape.validate(require_boxes=True)
+    write_points_npz(npz_path, np.stack([p.points for p in shape.parts()]))
+    # The record on disk precedes the JSON, so its write time leaves out the JSON itself.
+    record["timing"]["write"] = round(time.perf_counter() - start, 6)
+    write_record(out, record)
+    write_shape_json(json_path, shape)
+
+
+# ---------------------------------------------------------------------------
+# Records
+
+
+def write_record(out: str | Path, record: dict[str, Any]) -> Path:
+    path = record_path(out, record["category"], record["anno_id"])
+    return write_text_atomic(path, json.dumps(record, sort_keys=True) + "\n")
+
+
+def read_record(out: str | Path, category: str, anno_id: str) -> dict[str, Any] | None:
+    """The shape's build record, or None when absent or unreadable (a record is advisory:
+    the files themselves say whether a shape is written)."""
+    try:
+        return json.loads(record_path(out, category, anno_id).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _error_fields(stage: str, exc: Exception) -> dict[str, Any]:
+    if isinstance(exc, StageError):
+        return {"stage": exc.stage, "type": exc.kind, "node": exc.node, "reason": exc.reason}
+    if isinstance(exc, PartNetError):
+        return {"stage": stage, "type": type(exc).__name__, "node": exc.node, "reason": exc.reason}
+    return {"stage": stage, "type": type(exc).__name__, "node": None, "reason": str(exc)}
+
+
+def _remove_stale(task: ShapeTask) -> None:
+    """A shape that fails now must not keep files from an earlier successful run."""
+    for path in shape_paths(task.out, task.category, task.anno_id):
+        path.unlink(missing_ok=True)
+
+
+def process_shape(task: ShapeTask) -> dict[str, Any]:
+    """Run every stage on one shape and write it; return its build record.
+
+    The record: ``anno_id``, ``category``, ``status`` (``written`` or ``failed``),
+    ``notes`` (what the reader tolerated), ``error`` (stage, type, node, reason; None
+    when written), ``timing`` (seconds per stage), ``nodes``.
+    """
+    record: dict[str, Any] = {
+        "anno_id": task.anno_id,
+        "category": task.category,
+        "status": "written",
+        "notes": [],
+        "error": None,
+        "timing": {},
+        "nodes": 0,
+    }
+    timing = record["timing"]
+    shape: Shape | None = None
+
+    def run(stage: str, call: Callable[[], Any]) -> Any:
+        start = time.perf_counter()
+        try:
+            return call()
+        finally:
+            timing[stage] = round(time.perf_counter() - start, 6)
+
+    stage = "read"
+    try:
+        shape = run("read", lambda: read_stage(task))
+        record["notes"] = list(shape.notes)
+        record["nodes"] = len(shape.parts())
+        stage = "box"
+        run("box", lambda: box_stage(shape))
+        stage = "sample"
+        run("sample", lambda: sample_stage(shape, task.points, task.seed))
+        stage = "relations"
+        run("relations", lambda: relations_stage(shape))
+        stage = "write"
+        run("write", lambda: write_stage(shape, task.out, record))
+    except ImportError:
+        raise  # a broken installation, not a bad shape: stop the run
+    except Exception as exc:  # a bad shape must never stop the run
+        record["status"] = "failed"
+        record["error"] = _error_fields(stage, exc)
+        _remove_stale(task)
+        write_record(task.out, record)
+    return record

@@ -1,0 +1,211 @@
+"""Running a build: pick the shapes, skip those already written, run
+:func:`~partgraph.dataset.build.process_shape` on the rest (in-process, on a process
+pool or on a Dask cluster), then write the dataset-wide files from what is on disk.
+
+Output is byte-identical whatever the worker count, order or sharding: every
+per-shape file depends on that shape and the options only, and the dataset-wide
+files are computed from the files (timing in ``stats.json`` aside).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from partgraph.dataset.build import RECORDS_DIR, is_written, process_shape
+from partgraph.dataset.config import BuildConfig, BuildConfigError, ShapeTask, shape_seed
+from partgraph.dataset.progress import Progress
+from partgraph.dataset.scan import ShapeEntry, in_shard, scan_shapes, select
+from partgraph.dataset.stats import finalize
+from partgraph.io.atomic import TEMP_PREFIX
+from partgraph.io.structurenet import geo_dir, hier_dir
+
+_PRELOAD = ["partgraph.dataset.build", "partgraph.geometry.obb", "partgraph.geometry.sampling",
+            "partgraph.relations.detect"]
+
+
+class DaskUnavailableError(RuntimeError):
+    """``--dask-scheduler`` was given but dask.distributed is not installed."""
+
+
+@dataclass
+class BuildSummary:
+    """What one run did. ``stats`` is None when the run wrote no dataset-wide files
+    (interrupted, or a shard: run ``--merge`` after the last shard)."""
+
+    selected: int
+    to_process: int
+    skipped: int
+    written: int = 0
+    failed: int = 0
+    interrupted: bool = False
+    wall_s: float = 0.0
+    stats: dict[str, Any] | None = None
+    records: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _select(config: BuildConfig) -> list[ShapeEntry]:
+    entries = select(scan_shapes(config.partnet_root), config.category)
+    if not entries:
+        raise BuildConfigError(
+            f"no shape of category {config.category!r} under {config.partnet_root}"
+        )
+    return entries
+
+
+def _tasks(config: BuildConfig, entries: list[ShapeEntry]) -> tuple[list[ShapeTask], int]:
+    tasks, skipped = [], 0
+    for entry in in_shard(entries, config.shard):
+        if entry.error is not None:
+            continue  # no category, so nothing to build; finalize reports it
+        if not config.overwrite and is_written(config.out, entry.category, entry.anno_id):
+            skipped += 1
+            continue
+        tasks.append(ShapeTask(
+            folder=str(entry.folder), anno_id=entry.anno_id, category=entry.category,
+            out=str(config.out), points=config.points,
+            seed=shape_seed(config.seed, entry.anno_id),
+        ))
+    return tasks, skipped
+
+
+def remove_temp_files(out: Path, categories: set[str]) -> int:
+    """Delete temporary files a killed run left behind; return how many. Only safe when
+    no other process writes into ``out`` (not while shards run)."""
+    folders = [out]
+    for category in categories:
+        folders += [hier_dir(out, category), geo_dir(out, category),
+                    out / RECORDS_DIR / category.lower()]
+    removed = 0
+    for folder in folders:
+        if folder.is_dir():
+            for path in folder.glob(f"{TEMP_PREFIX}*"):
+                path.unlink(missing_ok=True)
+                removed += 1
+    return removed
+
+
+# ---------------------------------------------------------------------------
+# Executors: each yields build records as shapes finish, in any order.
+
+
+def _in_process(tasks: list[ShapeTask]) -> Iterator[dict[str, Any]]:
+    for task in tasks:
+        yield process_shape(task)
+
+
+def _ignore_sigint() -> None:
+    # Ctrl-C reaches the whole process group; only the parent decides what to do.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _process_pool(tasks: list[ShapeTask], workers: int) -> Iterator[dict[str, Any]]:
+    methods = multiprocessing.get_all_start_methods()
+    # forkserver: workers start from a clean, single-threaded server (fork from a
+    # threaded parent, e.g. one running Dask or tqdm, can deadlock).
+    context = multiprocessing.get_context("forkserver" if "forkserver" in methods else None)
+    if "forkserver" in methods:
+        context.set_forkserver_preload(_PRELOAD)
+    pool = context.Pool(workers, initializer=_ignore_sigint)
+    try:
+        yield from pool.imap_unordered(process_shape, tasks, chunksize=1)
+        pool.close()
+    except BaseException:
+        pool.terminate()  # Ctrl-C or a closed consumer: stop now, files are atomic
+        raise
+    finally:
+        pool.join()
+
+
+def _dask(tasks: list[ShapeTask], address: str) -> Iterator[dict[str, Any]]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise DaskUnavailableError(
+            "--dask-scheduler needs dask.distributed, which is not installed:"
+            " pip install 'dask[distributed]' (or partgraph[dask])"
+        ) from None
+    client = Client(address, set_as_default=False)
+    futures = []
+    try:
+        # pure=False: every task runs even if an identical one ran before.
+        futures = client.map(process_shape, tasks, pure=False)
+        for future in as_completed(futures):
+            yield future.result()
+    finally:
+        client.cancel(futures)
+        client.close()
+
+
+def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str, Any]]:
+    """Build records of ``tasks`` as they finish, on the executor the options choose."""
+    if not tasks:
+        return iter(())
+    if config.dask_scheduler:
+        return _dask(tasks, config.dask_scheduler)
+    workers = min(config.workers or default_workers(), len(tasks))
+    return _in_process(tasks) if workers == 1 else _process_pool(tasks, workers)
+
+
+# ---------------------------------------------------------------------------
+# Entry points
+
+
+def _stats_config(config: BuildConfig) -> dict[str, Any]:
+    return {"category": config.category, "max_children": config.max_children,
+            "points": config.points, "seed": config.seed, "splits": config.splits}
+
+
+def build_dataset(config: BuildConfig) -> BuildSummary:
+    """Build (or resume building) the dataset ``config`` describes.
+
+    A run without ``shard`` ends by writing the split lists, semantics, ``stats.json``
+    and ``report.jsonl``; a shard run leaves that to :func:`merge_dataset`. Ctrl-C stops
+    the workers at once and returns a summary with ``interrupted`` set; nothing
+    half-written is left under a final name, and the same call resumes the job.
+    """
+    start = time.monotonic()
+    entries = _select(config)
+    tasks, skipped = _tasks(config, entries)
+    summary = BuildSummary(selected=len(entries), to_process=len(tasks), skipped=skipped)
+    if config.shard is None:
+        remove_temp_files(config.out, {e.category for e in entries if e.category})
+    progress = Progress(len(tasks), quiet=config.quiet)
+    try:
+        for record in run_tasks(tasks, config):
+            summary.records.append(record)
+            summary.written += record["status"] == "written"
+            summary.failed += record["status"] == "failed"
+            progress.update(record)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        progress.close()
+    summary.wall_s = time.monotonic() - start
+    if not summary.interrupted and config.shard is None:
+        summary.stats = finalize(config.out, entries, config.splits, config.max_children,
+                                 _stats_config(config), wall_s=summary.wall_s)
+    return summary
+
+
+def merge_dataset(config: BuildConfig) -> dict[str, Any]:
+    """Write the dataset-wide files from what every shard left on disk (no shape is
+    built). Use the options the shards used; safe to repeat."""
+    entries = _select(config)
+    remove_temp_files(config.out, {e.category for e in entries if e.category})
+    return finalize(config.out, entries, config.splits, config.max_children,
+                    _stats_config(config))

@@ -1,0 +1,222 @@
+"""The dataset-wide outputs, computed from what is on disk: split lists, the semantics
+file, ``stats.json`` and ``report.jsonl``.
+
+:func:`finalize` reads every written hierarchy and every build record of the
+selected shapes, so it gives the same result after one run, after a resumed run
+or after merging shards, and is safe to repeat. Everything in ``stats.json``
+except the ``timing`` section is a function of the files alone.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from partgraph import __version__
+from partgraph.dataset.build import read_record, shape_paths
+from partgraph.dataset.scan import ShapeEntry
+from partgraph.dataset.splits import write_splits
+from partgraph.hierarchy import EDGE_TYPES, Shape
+from partgraph.io.atomic import write_text_atomic
+from partgraph.io.semantics import Semantics, semantics_for, write_semantics
+from partgraph.io.structurenet import StructureNetFormatError, hier_dir, read_shape_json
+
+STATS_FILE = "stats.json"
+REPORT_FILE = "report.jsonl"
+SEMANTICS_FILE = "semantics.txt"
+
+
+def is_other_label(label: str) -> bool:
+    """PartNet marks parts annotators could not name as ``other`` (``other_leaf`` ...)."""
+    return label.lower().startswith("other")
+
+
+def clean_reasons(shape: Shape, vocabulary: Semantics, max_children: int) -> list[str]:
+    """Why a shape stays out of the ``_no_other_less_than_10_parts`` subset (empty: clean)."""
+    reasons = []
+    for part in shape.parts():
+        where = f"part {part.id} ({part.full_label})"
+        if len(part.children) > max_children:
+            reasons.append(f"{where} has {len(part.children)} children, more than {max_children}")
+        if is_other_label(part.label):
+            reasons.append(f"{where} is unlabelled")
+        elif part.full_label not in vocabulary:
+            reasons.append(f"{where}: label not in the {vocabulary.category} vocabulary")
+    return reasons
+
+
+def _averages(shapes: list[Shape]) -> dict[str, Any]:
+    count = len(shapes)
+    per_type = Counter(e.type for s in shapes for p in s.parts() for e in p.edges)
+
+    def mean(values: list[int]) -> float:
+        return round(sum(values) / count, 4) if count else 0.0
+
+    return {
+        "shapes": count,
+        "avg_parts": mean([len(s.parts()) for s in shapes]),
+        "avg_leaves": mean([len(s.leaves()) for s in shapes]),
+        "avg_depth": mean([s.depth() for s in shapes]),
+        "avg_edges": mean([s.num_edges() for s in shapes]),
+        "edges_per_type": {t: per_type.get(t, 0) for t in EDGE_TYPES},
+    }
+
+
+def _report_line(entry: ShapeEntry, status: str, **fields: Any) -> dict[str, Any]:
+    return {"anno_id": entry.anno_id, "category": entry.category or None, "status": status,
+            **fields}
+
+
+def _failure_reason(error: dict[str, Any]) -> str:
+    node = f" node {error['node']}:" if error.get("node") else ""
+    return f"{error['stage']}: {error['type']}:{node} {error['reason']}"
+
+
+def _finalize_category(
+    out: Path, category: str, entries: list[ShapeEntry], splits: str | None, max_children: int
+) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
+    """(category stats, report lines, build records) of one category."""
+    shapes: dict[str, Shape] = {}
+    records: list[dict[str, Any]] = []
+    failed: Counter[str] = Counter()
+    report_failed: dict[str, dict[str, Any]] = {}
+    for entry in entries:
+        record = read_record(out, category, entry.anno_id)
+        json_path, npz_path = shape_paths(out, category, entry.anno_id)
+        if json_path.is_file():
+            try:
+                if not npz_path.is_file():
+                    raise StructureNetFormatError(f"{npz_path.name} is missing")
+                shapes[entry.anno_id] = read_shape_json(json_path, category)
+            except StructureNetFormatError as exc:
+                failed["unreadable output"] += 1
+                report_failed[entry.anno_id] = _report_line(
+                    entry, "failed", reasons=[f"output: {exc}"], notes=[]
+                )
+        elif record is not None and record.get("status") == "failed":
+            failed[record["error"]["type"]] += 1
+            report_failed[entry.anno_id] = _report_line(
+                entry, "failed", reasons=[_failure_reason(record["error"])],
+                notes=record.get("notes", []),
+            )
+        if record is not None:
+            records.append(record)
+
+    vocabulary = semantics_for(category, shapes.values())
+    write_semantics(hier_dir(out, category) / SEMANTICS_FILE, vocabulary)
+    report: list[dict[str, Any]] = []
+    clean: set[str] = set()
+    flag_kinds: Counter[str] = Counter()
+    for entry in entries:
+        if entry.anno_id in report_failed:
+            report.append(report_failed[entry.anno_id])
+            continue
+        shape = shapes.get(entry.anno_id)
+        if shape is None:
+            continue
+        reasons = clean_reasons(shape, vocabulary, max_children)
+        record = read_record(out, category, entry.anno_id) or {}
+        notes = record.get("notes", [])
+        if not reasons:
+            clean.add(entry.anno_id)
+        for reason in reasons:
+            flag_kinds[_flag_kind(reason)] += 1
+        if reasons or notes:
+            status = "flagged" if reasons else "noted"
+            report.append(_report_line(entry, status, reasons=reasons, notes=notes))
+
+    written = list(shapes)
+    split_summary = write_splits(out, category, written, clean, splits)
+    labels = Counter(p.full_label for s in shapes.values() for p in s.parts())
+    stats = {
+        "found": len(entries),
+        "written": len(written),
+        "clean": len(clean),
+        "flagged": len(written) - len(clean),
+        "failed": sum(failed.values()),
+        "pending": len(entries) - len(written) - sum(failed.values()),
+        "failed_by_reason": dict(sorted(failed.items())),
+        "flags_by_kind": dict(sorted(flag_kinds.items())),
+        "all": _averages(list(shapes.values())),
+        "clean_subset": _averages([shapes[a] for a in written if a in clean]),
+        "label_histogram": dict(sorted(labels.items())),
+        "vocabulary_size": len(vocabulary),
+        "splits": split_summary,
+    }
+    return stats, report, records
+
+
+def _flag_kind(reason: str) -> str:
+    if "children, more than" in reason:
+        return "too_many_children"
+    if reason.endswith("is unlabelled"):
+        return "unlabelled_part"
+    return "label_not_in_vocabulary"
+
+
+def _timing(records: list[dict[str, Any]], wall_s: float | None) -> dict[str, Any]:
+    from partgraph.dataset.build import STAGES
+
+    totals = {stage: 0.0 for stage in STAGES}
+    for record in records:
+        for stage, seconds in record.get("timing", {}).items():
+            totals[stage] = totals.get(stage, 0.0) + float(seconds)
+    shapes = len(records)
+    busy = sum(totals.values())
+    return {
+        "note": "timing varies between runs; every other field depends on the files only",
+        "wall_s_last_run": None if wall_s is None else round(wall_s, 3),
+        "shapes_timed": shapes,
+        "stage_s_total": {k: round(v, 3) for k, v in totals.items()},
+        "stage_s_per_shape": {k: round(v / shapes, 5) if shapes else 0.0
+                              for k, v in totals.items()},
+        "stage_share": {k: round(v / busy, 4) if busy else 0.0 for k, v in totals.items()},
+    }
+
+
+def _sum_counts(per_category: dict[str, dict[str, Any]]) -> dict[str, int]:
+    keys = ("found", "written", "clean", "flagged", "failed", "pending")
+    return {k: sum(c[k] for c in per_category.values()) for k in keys}
+
+
+def finalize(
+    out: str | Path,
+    entries: list[ShapeEntry],
+    splits: str | None,
+    max_children: int,
+    config: dict[str, Any],
+    wall_s: float | None = None,
+) -> dict[str, Any]:
+    """Write split lists, semantics, ``stats.json`` and ``report.jsonl`` for ``entries``
+    (every selected shape, whatever shard processed it); return the stats."""
+    out = Path(out)
+    by_category: dict[str, list[ShapeEntry]] = {}
+    report: list[dict[str, Any]] = []
+    for entry in entries:
+        if entry.error is not None:
+            report.append(_report_line(entry, "failed", reasons=[f"scan: {entry.error}"],
+                                       notes=[]))
+        else:
+            by_category.setdefault(entry.category, []).append(entry)
+    categories: dict[str, dict[str, Any]] = {}
+    records: list[dict[str, Any]] = []
+    for category, members in sorted(by_category.items()):
+        stats, lines, cat_records = _finalize_category(out, category, members, splits,
+                                                       max_children)
+        categories[category] = stats
+        report.extend(lines)
+        records.extend(cat_records)
+    total = _sum_counts(categories)
+    total["unknown_category"] = sum(1 for e in entries if e.error is not None)
+    stats = {
+        "partgraph_version": __version__,
+        "config": config,
+        "total": total,
+        "categories": categories,
+        "timing": _timing(records, wall_s),
+    }
+    write_text_atomic(out / STATS_FILE, json.dumps(stats, indent=2) + "\n")
+    write_text_atomic(out / REPORT_FILE, "".join(json.dumps(line) + "\n" for line in report))
+    return stats
