@@ -61,14 +61,14 @@ def _bvh_distance(
     result = fcl.DistanceResult()
     d = fcl.distance(obj_a, obj_b, request, result)
     # FCL reports 0 (or a negative sentinel) once two triangles intersect.
-    return max(float(d), 0.0), np.array(result.nearest_points[0]), np.array(
-        result.nearest_points[1]
+    return (
+        max(float(d), 0.0),
+        np.array(result.nearest_points[0]),
+        np.array(result.nearest_points[1]),
     )
 
 
-def closest_points(
-    mesh_a: PartMesh, mesh_b: PartMesh
-) -> tuple[float, np.ndarray, np.ndarray]:
+def closest_points(mesh_a: PartMesh, mesh_b: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     """Exact smallest surface distance and a pair of closest points (3,), (3,) on
     ``mesh_a`` and ``mesh_b``. Raises :class:`EmptyMeshError` for an empty mesh."""
     a = _bvh_object(_clean_nonempty(mesh_a, "mesh_a"))

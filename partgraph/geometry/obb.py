@@ -1,0 +1,508 @@
+"""Minimum-volume oriented bounding boxes of part geometry.
+
+:func:`fit_obb` fits the box of (near-)minimum volume containing every vertex;
+:func:`pca_obb` is the principal-axes box StructureNet's released data used (the
+baseline of ``bench/obb.py``).
+
+How :func:`fit_obb` searches (all on the convex hull, in coordinates centred on
+the vertex mean):
+
+1. candidates: for every distinct hull face normal, the box with one face flush to
+   that hull face and the exact minimum-area rectangle in the orthogonal plane
+   (a side of that rectangle is collinear with a silhouette edge of the hull);
+   plus the principal-axes frame;
+2. local search: a batched pattern search over rotations (26 directions, halving
+   step) from the best few candidates, then an exact 2-D re-fit about each box
+   axis in turn, repeated while the volume drops;
+3. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
+   reduced hull (the extreme vertices in a fixed set of directions) and the result
+   is polished and re-fitted on the full hull, so containment never depends on the
+   reduction.
+
+Canonical frame (the same vertices always give the same 12 floats):
+
+* axes sorted by box extent, longest first (``size[0] >= size[1] >= size[2]``);
+  extents equal to 1e-9 relative are ordered by the world axis they align with
+  best (x before y before z), so symmetric parts stay deterministic;
+* sign rule: ``xdir`` and ``ydir`` each point so that their largest-magnitude world
+  component is positive (the first such component on a tie);
+  ``zdir = cross(xdir, ydir)``, so the frame is right-handed;
+* ``center`` is the centre of the box (not the vertex mean).
+
+Degenerate input: every extent is at least ``MIN_THICKNESS_RATIO`` (1e-3) times
+the largest extent, and at least ``MIN_THICKNESS`` (1e-6 shape units): a flat
+part gets a box 0.1% of its length thick, centred on its plane; a collinear part
+a square cross-section of that size; a single point a cube of edge 1e-6. Empty or
+non-finite input raises ValueError.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from partgraph.hierarchy import Box
+
+MIN_THICKNESS_RATIO = 1e-3
+"""Smallest box extent, relative to the largest (flat and collinear parts)."""
+
+MIN_THICKNESS = 1e-6
+"""Smallest box extent in shape units (single-point parts)."""
+
+REDUCED_HULL_SIZE = 160
+"""Hulls with more vertices are searched on a reduced hull, then re-fitted."""
+
+_FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
+_TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
+_STARTS = 3  # face-flush candidates refined by the local search
+_GRID_SIZE = 600  # global rotation grid evaluated for extra starts
+_GRID_STARTS = 3
+_STEP0 = 0.1  # first pattern-search step, radians; level k uses _STEP0 / 2**k
+_COARSE_LEVEL = 3  # coarse search stops below 0.1 / 8 rad; the fine search starts there
+_FINE_LEVEL = 13  # fine search stops below 0.1 / 2**13 ~ 1.2e-5 rad
+
+
+# ---------------------------------------------------------------------------
+# Public API
+
+
+def fit_obb(vertices: np.ndarray) -> Box:
+    """Minimum-volume oriented box (canonical frame, see module docstring) that
+    contains every vertex of ``vertices`` (N, 3). Raises ValueError when empty or
+    non-finite."""
+    pts = _validated(vertices)
+    origin = pts.mean(axis=0)
+    x = pts - origin
+    scale = float(np.ptp(x, axis=0).max())
+    if scale == 0.0:
+        return _canonical_box(origin, np.eye(3), x)
+    hull = _hull(x, scale)
+    if hull is None:
+        return _canonical_box(origin, _low_rank_frame(x, scale), x)
+    rotation = _search(x, hull)
+    return _canonical_box(origin, rotation, x[hull.vertices])
+
+
+def pca_obb(vertices: np.ndarray) -> Box:
+    """Box aligned with the principal axes of the vertices (N, 3), tight along them
+    (StructureNet's PCA box without its centre bug). Same canonical frame and
+    minimum thickness as :func:`fit_obb`."""
+    pts = _validated(vertices)
+    origin = pts.mean(axis=0)
+    x = pts - origin
+    return _canonical_box(origin, _pca_frame(x), x)
+
+
+def box_contains(box: Box, points: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether every point (N, 3) lies in ``box`` grown by ``tol`` times its largest
+    extent on every side."""
+    local = (np.asarray(points, dtype=np.float64) - box.center) @ box.rotation
+    slack = box.size / 2 + tol * float(box.size.max())
+    return bool(np.all(np.abs(local) <= slack))
+
+
+# ---------------------------------------------------------------------------
+# Input, degenerate cases, canonical frame
+
+
+def _validated(vertices: np.ndarray) -> np.ndarray:
+    pts = np.asarray(vertices, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"box fitting needs vertices of shape (N, 3), got {pts.shape}")
+    if len(pts) == 0:
+        raise ValueError("box fitting needs at least one vertex, got none")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("box fitting: vertices contain NaN or infinity")
+    return pts
+
+
+def _pca_frame(x: np.ndarray) -> np.ndarray:
+    """Right-handed principal axes (columns) of centred points, variance descending."""
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    frame = np.zeros((3, 3))
+    frame[:, : len(vt)] = vt.T
+    if len(vt) < 3:  # fewer than 3 points: complete the basis
+        frame = _complete_frame(frame[:, 0], frame[:, 1] if len(vt) > 1 else None)
+    return _right_handed(frame)
+
+
+def _complete_frame(first: np.ndarray, second: np.ndarray | None) -> np.ndarray:
+    a = first / np.linalg.norm(first)
+    if second is None or np.linalg.norm(second - a * (a @ second)) < 1e-12:
+        helper = np.eye(3)[np.argmin(np.abs(a))]
+        second = helper
+    b = second - a * (a @ second)
+    b /= np.linalg.norm(b)
+    return np.stack([a, b, np.cross(a, b)], axis=1)
+
+
+def _right_handed(frame: np.ndarray) -> np.ndarray:
+    if np.linalg.det(frame) < 0:
+        frame = frame.copy()
+        frame[:, 2] = -frame[:, 2]
+    return frame
+
+
+def _hull(x: np.ndarray, scale: float) -> ConvexHull | None:
+    """3-D hull of centred points, or None when they are flat or collinear."""
+    if len(x) < 4:
+        return None
+    # The smallest principal spread decides flatness; qhull alone may succeed on
+    # points flat to rounding error and return a sliver hull.
+    spread = np.linalg.svd(x[:: max(1, len(x) // 20000)], compute_uv=False)
+    if len(spread) < 3 or spread[2] <= _FLAT_RATIO * spread[0]:
+        # Subsampled test can miss a lone off-plane vertex; confirm on all points.
+        normal = np.linalg.svd(x, full_matrices=False)[2][-1]
+        if np.ptp(x @ normal) <= _FLAT_RATIO * scale:
+            return None
+    try:
+        return ConvexHull(x)
+    except QhullError:
+        return None
+
+
+def _low_rank_frame(x: np.ndarray, scale: float) -> np.ndarray:
+    """Frame for flat or collinear points: exact minimum-area rectangle in the
+    plane of a flat part, principal axes for a collinear one."""
+    frame = _pca_frame(x)
+    plane = x @ frame[:, :2]
+    if np.ptp(plane[:, 1]) <= _FLAT_RATIO * scale:
+        return frame  # collinear: only the first axis matters
+    angle = _min_area_rectangle_angle(plane)
+    c, s = np.cos(angle), np.sin(angle)
+    u = frame[:, 0] * c + frame[:, 1] * s
+    v = -frame[:, 0] * s + frame[:, 1] * c
+    return _right_handed(np.stack([u, v, frame[:, 2]], axis=1))
+
+
+def _min_area_rectangle_angle(points2d: np.ndarray) -> float:
+    """Angle of one side of the minimum-area rectangle of 2-D points (rotating
+    calipers over the 2-D hull edges)."""
+    try:
+        hull = ConvexHull(points2d)
+    except QhullError:  # collinear in the plane
+        d = points2d[np.argmax(np.linalg.norm(points2d - points2d[0], axis=1))] - points2d[0]
+        return float(np.arctan2(d[1], d[0]))
+    p = points2d[hull.vertices]
+    edges = np.roll(p, -1, axis=0) - p
+    edges = edges[np.linalg.norm(edges, axis=1) > 0]
+    u = edges / np.linalg.norm(edges, axis=1)[:, None]
+    v = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    area = np.ptp(u @ p.T, axis=1) * np.ptp(v @ p.T, axis=1)
+    best = u[np.argmin(area)]
+    return float(np.arctan2(best[1], best[0]))
+
+
+def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> Box:
+    """Tight box of centred points ``x`` in ``rotation``'s frame, in canonical form."""
+    rotation = _orthonormalize(rotation)
+    local = x @ rotation
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    size = hi - lo
+    center = origin + rotation @ ((lo + hi) / 2)
+    floor = max(MIN_THICKNESS_RATIO * float(size.max()), MIN_THICKNESS)
+    size = np.maximum(size, floor)
+    # Order: extent descending; near-equal extents by the world axis they align with.
+    align = np.argmax(np.abs(rotation), axis=0)
+    rounded = np.round(size / (size.max() * _TIE_RATIO))
+    order = np.lexsort((align, -rounded))
+    rotation, size = rotation[:, order], size[order]
+    axes = []
+    for k in range(2):
+        axis = rotation[:, k]
+        big = np.argmax(np.round(np.abs(axis), 12))
+        axes.append(axis if axis[big] > 0 else -axis)
+    frame = np.stack([axes[0], axes[1], np.cross(axes[0], axes[1])], axis=1)
+    return Box(center, size, frame)
+
+
+def _orthonormalize(rotation: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(rotation)
+    return _right_handed(u @ vt)
+
+
+# ---------------------------------------------------------------------------
+# The 3-D search
+
+
+class _HullData:
+    """Hull vertices (h, 3), unique edges (E, 2) as vertex rows, the two faces of
+    each edge (E, 2) and unit face normals (F, 3)."""
+
+    def __init__(self, x: np.ndarray, hull: ConvexHull) -> None:
+        rows = np.full(len(x), -1)
+        rows[hull.vertices] = np.arange(len(hull.vertices))
+        self.points = x[hull.vertices]
+        simplices = rows[hull.simplices]
+        face, slot = np.nonzero(hull.neighbors > np.arange(len(simplices))[:, None])
+        other = hull.neighbors[face, slot]
+        # The edge shared with neighbour `slot` is the face minus its vertex `slot`.
+        self.edges = np.stack(
+            [simplices[face, (slot + 1) % 3], simplices[face, (slot + 2) % 3]], axis=1
+        )
+        self.edge_faces = np.stack([face, other], axis=1)
+        self.normals = hull.equations[:, :3]
+
+
+def _reduced_hull(x: np.ndarray, hull: ConvexHull) -> ConvexHull:
+    """Hull of the extreme hull vertices in a fixed Fibonacci set of directions."""
+    count = REDUCED_HULL_SIZE // 2
+    k = np.arange(count) + 0.5
+    polar = np.arccos(1 - 2 * k / count)
+    azimuth = np.pi * (1 + 5**0.5) * k
+    dirs = np.stack(
+        [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1
+    )
+    proj = x[hull.vertices] @ dirs.T
+    keep = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
+    chosen = x[hull.vertices[keep]]
+    try:
+        return ConvexHull(chosen)
+    except QhullError:
+        return ConvexHull(x[hull.vertices])
+
+
+def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
+    """Rotation (3, 3) of the smallest box found for centred points with this hull."""
+    full = _HullData(x, hull)
+    if len(full.points) > REDUCED_HULL_SIZE:
+        reduced_hull = _reduced_hull(x, hull)
+        search = _HullData(reduced_hull.points, reduced_hull)
+    else:
+        search = full
+    starts = _flush_candidates(search)
+    starts.append(_pca_frame(search.points))
+    starts.extend(_grid_candidates(search.points))
+    # Coarse descent from every start, fine descent from the best only.
+    rotations, volumes = _pattern_search_many(
+        search.points, np.stack(starts), 0, stop=_COARSE_LEVEL - 1
+    )
+    best = _descend(search, rotations[int(np.argmin(volumes))])
+    if search is not full:
+        best = _descend(full, best)
+    return best
+
+
+def _descend(data: _HullData, rotation: np.ndarray) -> np.ndarray:
+    """Fine pattern search, exact axis re-fits, then a skewed-frame pattern pass."""
+    rotation, volume = _pattern_search(data.points, rotation, _COARSE_LEVEL)
+    rotation, volume = _axis_refit(data, rotation)
+    # A pass in a skewed pattern frame escapes ridges the box-aligned pattern
+    # stalls on; re-fit again only if it moved.
+    skewed, skewed_volume = _pattern_search(data.points, rotation, _COARSE_LEVEL, skew=_SKEW)
+    if skewed_volume < volume * (1 - 1e-9):
+        rotation, volume = _axis_refit(data, skewed)
+    return rotation
+
+
+def _rotation_grid(count: int) -> np.ndarray:
+    """(count, 3, 3) fixed, well-spread rotations (quasi-random unit quaternions
+    from a Halton-like sequence; deterministic)."""
+    k = np.arange(1, count + 1)
+    u = np.stack([(k * g) % 1.0 for g in (0.7548776662466927, 0.5698402909980532, 0.31)], 1)
+    q = np.stack(
+        [
+            np.sqrt(1 - u[:, 0]) * np.sin(2 * np.pi * u[:, 1]),
+            np.sqrt(1 - u[:, 0]) * np.cos(2 * np.pi * u[:, 1]),
+            np.sqrt(u[:, 0]) * np.sin(2 * np.pi * u[:, 2]),
+            np.sqrt(u[:, 0]) * np.cos(2 * np.pi * u[:, 2]),
+        ],
+        axis=1,
+    )
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+_GRID = _rotation_grid(_GRID_SIZE)
+
+
+def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
+    """The best ``_GRID_STARTS`` frames of a fixed global grid of rotations: starts
+    in basins that no face-flush box lies in (the regular tetrahedron's cube)."""
+    vols = _volumes(points, _GRID)
+    return [_GRID[i] for i in np.argsort(vols, kind="stable")[:_GRID_STARTS]]
+
+
+def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """(B,) box volume of ``points`` (h, 3) in each frame of ``rotations`` (B, 3, 3)."""
+    # One (h, 3B) product: reducing along contiguous rows is far faster than (B, h, 3).
+    flat = points @ rotations.transpose(1, 0, 2).reshape(3, -1)
+    extent = (flat.max(axis=0) - flat.min(axis=0)).reshape(-1, 3)
+    return np.prod(extent, axis=1)
+
+
+def _flush_candidates(data: _HullData) -> list[np.ndarray]:
+    """The best ``_STARTS`` frames with a face flush to a hull face and the exact
+    minimum-area rectangle in the face plane."""
+    normals = data.normals
+    # One axis per parallel family of faces (n and -n give the same boxes).
+    flip = np.where(normals[np.arange(len(normals)), np.argmax(np.abs(normals), axis=1)] < 0)
+    canon = normals.copy()
+    canon[flip] *= -1
+    _, first = np.unique(np.round(canon, 9), axis=0, return_index=True)
+    axes = canon[np.sort(first)]
+    rotations, volumes = _best_rectangles(data, axes)
+    # Different flush faces often give the same box: keep distinct volumes only.
+    chosen: list[int] = []
+    for i in np.argsort(volumes, kind="stable"):
+        if len(chosen) == _STARTS or not np.isfinite(volumes[i]):
+            break
+        if all(abs(volumes[i] - volumes[j]) > 1e-9 * volumes[j] for j in chosen):
+            chosen.append(int(i))
+    return [rotations[i] for i in chosen]
+
+
+def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each unit axis (K, 3): the frame (K, 3, 3) with that third axis and the
+    minimum-area rectangle of the hull's projection, and its box volume (K,).
+
+    The rectangle has a side along the projection of a silhouette edge (an edge
+    whose two faces lie on opposite sides relative to the axis)."""
+    tol = 1e-10
+    front_a = data.normals[data.edge_faces[:, 0]] @ axes.T > tol
+    front_b = data.normals[data.edge_faces[:, 1]] @ axes.T > tol
+    edge, k = np.nonzero(front_a != front_b)
+    vec = data.points[data.edges[edge, 1]] - data.points[data.edges[edge, 0]]
+    vec -= axes[k] * np.einsum("ij,ij->i", vec, axes[k])[:, None]
+    length = np.linalg.norm(vec, axis=1)
+    ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
+    u = vec[ok] / length[ok, None]
+    k = k[ok]
+    w = np.cross(axes[k], u)
+    height = _spans(data.points, axes)
+    area = np.empty(len(k))
+    chunk = max(1, 2_000_000 // max(1, len(data.points)))
+    for s in range(0, len(k), chunk):
+        sl = slice(s, s + chunk)
+        area[sl] = _spans(data.points, u[sl]) * _spans(data.points, w[sl])
+    volume = area * height[k]
+    rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
+    volumes = np.full(len(axes), np.inf)
+    if len(k):
+        # Per axis, the pair with the least volume (stable: first on a tie).
+        order = np.lexsort((volume, k))
+        first = order[np.r_[True, k[order][1:] != k[order][:-1]]]
+        kk = k[first]
+        rotations[kk] = np.stack([u[first], w[first], axes[kk]], axis=2)
+        volumes[kk] = volume[first]
+    return rotations, volumes
+
+
+def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(D,) extent of ``points`` (h, 3) along each direction (D, 3)."""
+    proj = points @ dirs.T
+    return proj.max(axis=0) - proj.min(axis=0)
+
+
+def _pattern_directions() -> np.ndarray:
+    grid = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1], indexing="ij"), -1)
+    dirs = grid.reshape(-1, 3).astype(np.float64)
+    dirs = dirs[np.any(dirs != 0, axis=1)]
+    return dirs / np.linalg.norm(dirs, axis=1)[:, None]
+
+
+_DIRS = _pattern_directions()
+
+
+def _skew_frames(count: int) -> list[np.ndarray | None]:
+    """The identity plus fixed rotations by 30 degrees about golden-ratio axes."""
+    frames: list[np.ndarray | None] = [None]
+    for i in range(1, count):
+        axis = np.array([np.cos(2.4 * i), np.sin(2.4 * i), 0.5 - i / count])
+        axis /= np.linalg.norm(axis)
+        kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        frames.append(np.eye(3) + np.sin(0.5) * kx + (1 - np.cos(0.5)) * kx @ kx)
+    return frames
+
+
+_SKEW = _skew_frames(2)[1]
+
+
+def _cross_matrices(dirs: np.ndarray) -> np.ndarray:
+    """(D, 3, 3) cross-product matrices of unit directions (D, 3)."""
+    kx = np.zeros((len(dirs), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -dirs[:, 2], dirs[:, 1], -dirs[:, 0]
+    return kx - kx.transpose(0, 2, 1)
+
+
+_DIR_CROSS = _cross_matrices(_DIRS)
+
+
+def _pattern_search(
+    points: np.ndarray,
+    rotation: np.ndarray,
+    level: int,
+    stop: int = _FINE_LEVEL,
+    skew: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    """Local descent over rotations from one start (see :func:`_pattern_search_many`)."""
+    rotations, volumes = _pattern_search_many(points, rotation[None], level, stop, skew)
+    return rotations[0], float(volumes[0])
+
+
+def _pattern_search_many(
+    points: np.ndarray,
+    rotations: np.ndarray,
+    level: int,
+    stop: int = _FINE_LEVEL,
+    skew: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Local descent over rotations from S starts at once (S, 3, 3): each start
+    tries 26 small rotations about its box axes (or the ``skew``-rotated axes) by
+    its step ``_STEP0 / 2**level``, moves to the best one that lowers the volume,
+    and halves its step when none does, until the level passes ``stop``. Returns
+    rotations (S, 3, 3) and volumes (S,). Batching the starts shares the
+    per-iteration overhead."""
+    table = _STEP_TABLE if skew is None else skew @ _STEP_TABLE @ skew.T
+    rotations = np.array(rotations, dtype=np.float64)
+    volumes = _volumes(points, rotations)
+    levels = np.full(len(rotations), level)
+    for _ in range(400):
+        active = np.nonzero(levels <= stop)[0]
+        if len(active) == 0:
+            break
+        trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
+        vols = _volumes(points, trial.reshape(-1, 3, 3)).reshape(len(active), -1)
+        best = np.argmin(vols, axis=1)
+        best_vol = vols[np.arange(len(active)), best]
+        moved = best_vol < volumes[active] * (1 - 1e-12)
+        go = active[moved]
+        rotations[go] = trial[np.nonzero(moved)[0], best[moved]]
+        volumes[go] = best_vol[moved]
+        levels[active[~moved]] += 1
+    for i in range(len(rotations)):
+        rotations[i] = _orthonormalize(rotations[i])
+    return rotations, volumes
+
+
+def _step_table() -> np.ndarray:
+    """(_FINE_LEVEL + 1, 26, 3, 3): rotations by _STEP0 / 2**level about each
+    pattern direction."""
+    steps = _STEP0 / 2.0 ** np.arange(_FINE_LEVEL + 1)
+    kx = _DIR_CROSS
+    sin = np.sin(steps)[:, None, None, None]
+    cos = np.cos(steps)[:, None, None, None]
+    return np.eye(3) + sin * kx + (1 - cos) * (kx @ kx)
+
+
+_STEP_TABLE = _step_table()
+
+
+def _axis_refit(data: _HullData, rotation: np.ndarray) -> tuple[np.ndarray, float]:
+    """Re-solve the exact 2-D rectangle about each box axis (all three at once),
+    keep the best if it lowers the volume, and repeat a few times."""
+    volume = float(_volumes(data.points, rotation[None])[0])
+    for _ in range(4):
+        rotations, vols = _best_rectangles(data, np.ascontiguousarray(rotation.T))
+        best = int(np.argmin(vols))
+        if not vols[best] < volume * (1 - 1e-9):
+            break
+        rotation, volume = _right_handed(rotations[best]), float(vols[best])
+    return rotation, volume
