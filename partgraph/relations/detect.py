@@ -49,7 +49,7 @@ class RelationConfig:
     sym_ratio: float = 0.05
     same_label_only: bool = True
     types: tuple[str, ...] = EDGE_TYPES
-    samples: int = 512
+    samples: int = 256
     seed: int = 0
     fit: FitSettings = field(default_factory=FitSettings)
 
@@ -70,6 +70,19 @@ def symmetry_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) ->
     return ratio * (a.radius + b.radius) / 2.0
 
 
+def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bool:
+    """Cheap necessary test: a mirrored, rotated or moved copy has the same
+    bounding-sphere radius, area and principal spreads. The tolerances are loose
+    (the fitting error, a high percentile, lets a small part of the surface
+    disagree); pairs outside them skip the transform search."""
+    if abs(a.radius - b.radius) > 2.0 * threshold:
+        return False
+    if abs(a.area - b.area) > 0.2 * max(a.area, b.area):
+        return False
+    tolerance = 0.1 * max(a.spreads[0], b.spreads[0]) + 2.0 * threshold
+    return bool(np.all(np.abs(a.spreads - b.spreads) <= tolerance))
+
+
 def pair_relations(
     a: PartGeometry, b: PartGeometry, test_symmetry: bool, config: RelationConfig
 ) -> list[tuple[str, tuple[float, ...], float]]:
@@ -82,9 +95,7 @@ def pair_relations(
     if not test_symmetry:
         return found
     threshold = symmetry_threshold(a, b, config.sym_ratio)
-    # A mirror image, rotated or moved copy has the same bounding sphere; if the
-    # radii differ by more than the tolerance no symmetry can pass.
-    if abs(a.radius - b.radius) > 2.0 * threshold:
+    if not could_be_symmetric(a, b, threshold):
         return found
     for kind in SYMMETRY_TYPES:
         if kind not in config.types:

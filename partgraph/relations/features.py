@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from partgraph.geometry.distance import _bvh_object, bounding_sphere, point_triangle_distance
+from partgraph.geometry.distance import _bvh_object, bounding_sphere
 from partgraph.geometry.mesh import clean_mesh, triangle_areas
 from partgraph.hierarchy import Box, PartMesh
 
@@ -59,6 +59,9 @@ def principal_frame(covariance: np.ndarray) -> np.ndarray:
 class PartGeometry:
     """Cached geometry of one part (see the module docstring). Lengths in shape units.
 
+    ``spreads`` (3,) are the standard deviations of the surface along its principal
+    axes, largest first: like ``area`` and ``radius`` they are unchanged by any
+    rigid motion or mirror, so two parts whose values differ cannot be symmetric.
     ``frames`` holds (rotation (3, 3), extents (3,)) pairs: the extents are the
     ranges of the vertices along the frame's axes, used to pair up axes of two
     parts before trying the frame-to-frame transforms.
@@ -67,6 +70,7 @@ class PartGeometry:
     mesh: PartMesh
     area: float
     centroid: np.ndarray
+    spreads: np.ndarray
     sphere_center: np.ndarray
     radius: float
     frames: list[tuple[np.ndarray, np.ndarray]]
@@ -95,7 +99,9 @@ class PartGeometry:
         return self._scene
 
     def surface_distance_to(self, points: np.ndarray) -> np.ndarray:
-        """(M,) exact float64 distance of points (M, 3) to this part's surface."""
+        """(M,) distance of points (M, 3) to this part's surface (closest points found
+        by Open3D in float32 coordinates centred on the part: about 1e-7 of the part
+        size)."""
         import open3d as o3d
 
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -103,9 +109,9 @@ class PartGeometry:
             return np.zeros(0)
         scene = self._raycasting_scene()
         query = o3d.core.Tensor((pts - self._origin).astype(np.float32))
-        ids = scene.compute_closest_points(query)["primitive_ids"].numpy().astype(np.int64)
-        # Open3D picks the closest triangle in float32; the distance to it is exact.
-        return point_triangle_distance(pts, self.mesh.vertices[self.mesh.faces[ids]])
+        # One thread: the batches are small and the machine is shared.
+        found = scene.compute_closest_points(query, nthreads=1)["points"].numpy()
+        return np.linalg.norm(pts - self._origin - found.astype(np.float64), axis=1)
 
     def bvh(self):
         """FCL collision object of the cleaned mesh, built once."""
@@ -115,7 +121,7 @@ class PartGeometry:
 
 
 def prepare_part(
-    mesh: PartMesh, samples: int = 512, seed: int = 0, box: Box | None = None
+    mesh: PartMesh, samples: int = 256, seed: int = 0, box: Box | None = None
 ) -> PartGeometry | None:
     """Cleaned mesh and cached geometry of one part, or None for a part without area.
 
@@ -143,6 +149,7 @@ def prepare_part(
         mesh=cleaned,
         area=area,
         centroid=centroid,
+        spreads=np.sqrt(np.clip(np.sort(np.linalg.eigvalsh(covariance))[::-1], 0.0, None)),
         sphere_center=np.asarray(sphere_center, dtype=np.float64),
         radius=float(radius),
         frames=frames,

@@ -39,20 +39,22 @@ from partgraph.relations.features import PartGeometry
 SYMMETRY_TYPES: tuple[str, ...] = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
 
 
-def _signed_permutations() -> list[tuple[np.ndarray, tuple[int, ...]]]:
-    """The 48 signed permutation matrices D (3, 3) with the axis pairing they make:
-    column i of D has its one non-zero entry in row ``perm[i]``."""
-    out = []
+def _signed_permutations() -> tuple[np.ndarray, np.ndarray]:
+    """The 48 signed permutation matrices D (48, 3, 3) and their axis pairings
+    (48, 3): column i of D has its one non-zero entry in row ``perm[i]``."""
+    mats, perms = [], []
     for perm in itertools.permutations(range(3)):
         for signs in itertools.product((1.0, -1.0), repeat=3):
             d = np.zeros((3, 3))
             for i in range(3):
                 d[perm[i], i] = signs[i]
-            out.append((d, perm))
-    return out
+            mats.append(d)
+            perms.append(perm)
+    return np.array(mats), np.array(perms)
 
 
-_SIGNED_PERMUTATIONS = _signed_permutations()
+_SIGNED_MATRICES, _SIGNED_PERMS = _signed_permutations()
+_SIGNED_DETS = np.linalg.det(_SIGNED_MATRICES)
 
 
 @dataclass(frozen=True)
@@ -72,14 +74,16 @@ class SymmetryFit:
 class FitSettings:
     """Knobs of the transform search (defaults suit PartNet-scale parts).
 
-    ``icp_points`` samples of each part drive the refinement, ``error_points`` the
-    exact error; ``candidates`` frame candidates are refined per type; rotations
-    by less than ``min_rotation`` radians are left to translation.
+    ``score_points`` samples of each part rank candidates, ``icp_points`` drive
+    the refinement, ``error_points`` give the exact error; at most ``candidates``
+    starting transforms are tried per type; rotations by less than
+    ``min_rotation`` radians are left to translation.
     """
 
-    icp_points: int = 96
-    icp_iterations: int = 8
-    error_points: int = 256
+    score_points: int = 32
+    icp_points: int = 64
+    icp_iterations: int = 6
+    error_points: int = 160
     quantile: float = 0.9
     candidates: int = 3
     extent_tolerance: float = 0.15
@@ -156,17 +160,56 @@ def rotation_transform(
     return matrix, pivot - matrix @ pivot
 
 
+def _mirror_normal(matrix: np.ndarray) -> np.ndarray:
+    """Unit normal of the mirror nearest an improper orthogonal matrix: for a
+    reflection ``I - M = 2 n n^T``, so n is its largest column, normalised."""
+    diff = np.eye(3) - matrix
+    col = diff[:, int(np.argmax(np.einsum("ij,ij->j", diff, diff)))]
+    return col / np.linalg.norm(col)
+
+
 def _project(kind: str, matrix: np.ndarray, translation: np.ndarray):
     """Nearest transform of the given symmetry type to an orthogonal (M, t)."""
     if kind == "TRANS_SYM":
         return np.eye(3), translation
     if kind == "REF_SYM":
-        values, vectors = np.linalg.eigh((matrix + matrix.T) / 2.0)
-        n = vectors[:, 0]  # eigenvalue ~ -1: the mirror normal
+        n = _mirror_normal(matrix)
         return np.eye(3) - 2.0 * np.outer(n, n), np.dot(translation, n) * n
     axis, _ = rotation_axis_angle(matrix)
     # A rotation moves nothing along its axis; drop the screw component.
     return matrix, translation - np.dot(translation, axis) * axis
+
+
+def _project_many(
+    kind: str, matrices: np.ndarray, translations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_project` of a batch: matrices (C, 3, 3), translations (C, 3)."""
+    if kind == "TRANS_SYM":
+        return np.broadcast_to(np.eye(3), matrices.shape).copy(), translations
+    if kind == "REF_SYM":
+        diff = np.eye(3) - matrices
+        best = np.argmax(np.einsum("cij,cij->cj", diff, diff), axis=1)
+        n = diff[np.arange(len(diff)), :, best]
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        mats = np.eye(3) - 2.0 * np.einsum("ci,cj->cij", n, n)
+        return mats, np.einsum("ci,ci->c", translations, n)[:, None] * n
+    w = np.stack(
+        [
+            matrices[:, 2, 1] - matrices[:, 1, 2],
+            matrices[:, 0, 2] - matrices[:, 2, 0],
+            matrices[:, 1, 0] - matrices[:, 0, 1],
+        ],
+        axis=1,
+    )
+    norm = np.linalg.norm(w, axis=1, keepdims=True)
+    # Near a half-turn the skew part vanishes; R + I = 2 u u^T gives the axis.
+    plus = matrices + np.eye(3)
+    best = np.argmax(np.einsum("cij,cij->cj", plus, plus), axis=1)
+    half = plus[np.arange(len(plus)), :, best]
+    half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-12)
+    axis = np.where(norm > 2e-6, w / np.maximum(norm, 1e-300), half)
+    along = np.einsum("ci,ci->c", translations, axis)[:, None] * axis
+    return matrices, translations - along
 
 
 def symmetry_params(
@@ -177,8 +220,7 @@ def symmetry_params(
     if kind == "TRANS_SYM":
         return tuple(translation.tolist())
     if kind == "REF_SYM":
-        values, vectors = np.linalg.eigh((matrix + matrix.T) / 2.0)
-        n = vectors[:, 0]
+        n = _mirror_normal(matrix)
         if np.dot(n, b.centroid - a.centroid) < 0 or (
             np.allclose(a.centroid, b.centroid) and n[np.argmax(np.abs(n))] < 0
         ):
@@ -215,18 +257,23 @@ def fitting_error(
     b: PartGeometry,
     matrix: np.ndarray,
     translation: np.ndarray,
-    points: int = 256,
+    points: int = 192,
     quantile: float = 0.9,
+    stop_above: float = np.inf,
 ) -> float:
     """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
 
     The larger of: the ``quantile`` of exact distances from a's samples, mapped, to
-    b's surface; and the same from b's samples, mapped back, to a's surface.
+    b's surface; and the same from b's samples, mapped back, to a's surface. When
+    the first direction already exceeds ``stop_above`` it is returned alone.
     """
     forward = b.surface_distance_to(apply_transform(matrix, translation, a.samples[:points]))
+    error = float(np.quantile(forward, quantile))
+    if error > stop_above:
+        return error
     inv_m, inv_t = invert_transform(matrix, translation)
     backward = a.surface_distance_to(apply_transform(inv_m, inv_t, b.samples[:points]))
-    return float(max(np.quantile(forward, quantile), np.quantile(backward, quantile)))
+    return max(error, float(np.quantile(backward, quantile)))
 
 
 def quick_scores(
@@ -260,23 +307,23 @@ def quick_scores(
 
 def frame_candidates(
     a: PartGeometry, b: PartGeometry, tolerance: float = 0.15
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Orthogonal transforms (M, t) taking a's frames onto b's.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Orthogonal transforms taking a's frames onto b's: matrices (C, 3, 3) and
+    translations (C, 3).
 
     For each frame kind (principal axes, fitted box) and each signed pairing of
     axes whose vertex extents agree within ``tolerance`` of the larger extent:
     ``M = F_b D F_a^T`` and ``t`` maps a's centroid onto b's. Proper and improper
     (mirror) transforms are both returned.
     """
-    out = []
+    mats = []
     for (frame_a, ext_a), (frame_b, ext_b) in zip(a.frames, b.frames, strict=True):
         scale = max(float(ext_a.max()), float(ext_b.max()), 1e-12)
-        for d, perm in _SIGNED_PERMUTATIONS:
-            if np.max(np.abs(ext_a - ext_b[list(perm)])) > tolerance * scale:
-                continue
-            matrix = frame_b @ d @ frame_a.T
-            out.append((matrix, b.centroid - matrix @ a.centroid))
-    return out
+        mismatch = np.abs(ext_a[None, :] - ext_b[_SIGNED_PERMS]).max(axis=1)
+        chosen = _SIGNED_MATRICES[mismatch <= tolerance * scale]
+        mats.append(np.einsum("ij,cjk,lk->cil", frame_b, chosen, frame_a))
+    matrices = np.concatenate(mats)
+    return matrices, b.centroid - np.einsum("cij,j->ci", matrices, a.centroid)
 
 
 def _icp_rows(
@@ -347,26 +394,25 @@ def _candidates_for(
     if kind == "TRANS_SYM":
         pool = [(np.eye(3), b.centroid - a.centroid)]
     else:
-        frames = frame_candidates(a, b, settings.extent_tolerance)
+        matrices, translations = frame_candidates(a, b, settings.extent_tolerance)
+        det = np.linalg.det(matrices)
         if kind == "REF_SYM":
-            pool = [(m, t) for m, t in frames if np.linalg.det(m) < 0]
-            offset = b.centroid - a.centroid
-            if np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
-                # The bisector of the centroids: exact for an exact mirror pair.
-                bisector = reflection_transform(
-                    (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
-                )
-                pool.insert(0, bisector)
+            keep = det < 0
         else:
-            pool = [
-                (m, t)
-                for m, t in frames
-                if np.linalg.det(m) > 0 and rotation_axis_angle(m)[1] >= settings.min_rotation
-            ]
-    # Frame-to-frame candidates can be screw motions or glide reflections; only
-    # their nearest transform of the requested type is a candidate.
-    pool = [_project(kind, m, t) for m, t in pool]
-    scores = quick_scores(a, b, pool, min(settings.icp_points, 48))
+            cos = (np.trace(matrices, axis1=1, axis2=2) - 1.0) / 2.0
+            keep = (det > 0) & (cos <= np.cos(settings.min_rotation))
+        # Frame-to-frame candidates can be screw motions or glide reflections; only
+        # their nearest transform of the requested type is a candidate.
+        matrices, translations = _project_many(kind, matrices[keep], translations[keep])
+        pool = list(zip(matrices, translations, strict=True))
+        offset = b.centroid - a.centroid
+        if kind == "REF_SYM" and np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
+            # The bisector of the centroids: exact for an exact mirror pair.
+            bisector = reflection_transform(
+                (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
+            )
+            pool.insert(0, bisector)
+    scores = quick_scores(a, b, pool, settings.score_points)
     order = sorted(range(len(pool)), key=lambda i: (scores[i], i))
     return [(*pool[i], float(scores[i])) for i in order[: settings.candidates]]
 
@@ -387,7 +433,10 @@ def fit_symmetry(
     settings = settings or FitSettings()
     best: SymmetryFit | None = None
     for matrix, translation, score in _candidates_for(kind, a, b, settings):
-        # A candidate that already lies on the partner (exact copies) needs no ICP.
+        # A candidate that already lies on the partner (exact copies) needs no ICP;
+        # one far off is not worth it (box candidates of a true pair land close).
+        if score > 4.0 * threshold:
+            continue
         if score > 0.05 * threshold:
             matrix, translation = refine(kind, a, b, matrix, translation, settings)
             if kind == "ROT_SYM" and rotation_axis_angle(matrix)[1] < settings.min_rotation:
@@ -395,7 +444,9 @@ def fit_symmetry(
             score = quick_scores(a, b, [(matrix, translation)], settings.icp_points)[0]
             if score > 3.0 * threshold:
                 continue
-        error = fitting_error(a, b, matrix, translation, settings.error_points, settings.quantile)
+        error = fitting_error(
+            a, b, matrix, translation, settings.error_points, settings.quantile, threshold
+        )
         if best is None or error < best.error:
             params = symmetry_params(kind, matrix, translation, a, b)
             best = SymmetryFit(kind, matrix, translation, params, error)
