@@ -24,3 +24,7 @@ cli.add_command(build_dataset_command)
 from cli.fixtures import make_fixtures_command  # noqa: E402
 
 cli.add_command(make_fixtures_command)
+
+from cli.relations import detect_relations_command  # noqa: E402
+
+cli.add_command(detect_relations_command)
