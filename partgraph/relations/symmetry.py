@@ -453,3 +453,28 @@ def fit_symmetry(
         if error < 0.25 * threshold:
             break
     return best
+
+
+def symmetry_holds(
+    kind: str,
+    params: tuple[float, ...],
+    mesh_a,
+    mesh_b,
+    tolerance: float,
+    samples: int = 1000,
+    seed: int = 12345,
+) -> bool:
+    """Independent check that the StructureNet params of a symmetry map mesh a onto
+    mesh b everywhere: fresh samples of each surface (``seed``), mapped, are all
+    within ``tolerance`` (shape units) of the other surface (exact distances).
+    Used to score detections that a ground truth does not list."""
+    from partgraph.geometry.distance import point_surface_distance
+    from partgraph.geometry.sampling import sample_surface
+
+    matrix, translation = transform_from_params(kind, params)
+    pts_a = np.asarray(sample_surface(mesh_a, count=samples, seed=seed))
+    pts_b = np.asarray(sample_surface(mesh_b, count=samples, seed=seed + 1))
+    forward = point_surface_distance(apply_transform(matrix, translation, pts_a), mesh_b)
+    inv_m, inv_t = invert_transform(matrix, translation)
+    backward = point_surface_distance(apply_transform(inv_m, inv_t, pts_b), mesh_a)
+    return bool(max(forward.max(), backward.max()) <= tolerance)

@@ -1,0 +1,103 @@
+"""Adjacency: exact surface distance against 0.05 x the mean bounding-sphere radius."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from partgraph.geometry.distance import bounding_sphere
+from partgraph.hierarchy import PartMesh
+from partgraph.relations.adjacency import (
+    adjacency_distance,
+    adjacency_threshold,
+    exact_distance,
+    sphere_gap,
+)
+from partgraph.relations.detect import RelationConfig, detect_sibling_relations
+from partgraph.relations.features import prepare_part
+
+
+def _box(size, centre) -> PartMesh:
+    box = trimesh.creation.box(size)
+    box.apply_translation(centre)
+    return PartMesh(np.asarray(box.vertices), np.asarray(box.faces))
+
+
+SEAT = _box([0.6, 0.05, 0.6], [0.0, 0.0, 0.0])
+
+
+def _threshold(a: PartMesh, b: PartMesh) -> float:
+    """The rule written out from the geometry module's sphere, independently."""
+    return 0.05 * (bounding_sphere(a.vertices)[1] + bounding_sphere(b.vertices)[1]) / 2
+
+
+def _leg(gap: float) -> PartMesh:
+    """A leg under the seat with its top ``gap`` below the seat's underside."""
+    return _box([0.05, 0.4, 0.05], [0.2, -0.025 - gap - 0.2, 0.2])
+
+
+def _adj(edges):
+    return [e for e in edges if e.type == "ADJ"]
+
+
+def test_touching_parts_are_adjacent_at_distance_zero():
+    edges = detect_sibling_relations([SEAT, _leg(0.0)], ["seat", "leg"])
+    (adj,) = _adj(edges)
+    assert (adj.part_a, adj.part_b, adj.dist) == (0, 1, 0.0)
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.9])
+def test_nearly_touching_parts_are_adjacent_with_the_exact_gap(fraction):
+    threshold = _threshold(SEAT, _leg(0.01))  # radii do not depend on the gap
+    leg = _leg(fraction * threshold)
+    (adj,) = _adj(detect_sibling_relations([SEAT, leg], ["seat", "leg"]))
+    assert adj.dist == pytest.approx(fraction * threshold, abs=1e-9)
+
+
+@pytest.mark.parametrize("fraction", [1.1, 3.0, 40.0])
+def test_separated_parts_are_not_adjacent(fraction):
+    threshold = _threshold(SEAT, _leg(0.01))
+    leg = _leg(fraction * threshold)
+    assert _adj(detect_sibling_relations([SEAT, leg], ["seat", "leg"])) == []
+
+
+def test_intersecting_parts_are_adjacent_at_distance_zero():
+    leg = _box([0.05, 0.4, 0.05], [0.2, -0.1, 0.2])  # pierces the seat
+    (adj,) = _adj(detect_sibling_relations([SEAT, leg], ["seat", "leg"]))
+    assert adj.dist == 0.0
+
+
+def test_crossing_thin_cylinders_touch():
+    bar = trimesh.creation.cylinder(radius=0.01, height=1.0, sections=12)
+    other = bar.copy()
+    other.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    meshes = [PartMesh(m.vertices, m.faces) for m in (bar, other)]
+    (adj,) = _adj(detect_sibling_relations(meshes, ["bar", "bar2"]))
+    assert adj.dist == 0.0
+
+
+def test_sphere_gap_is_a_lower_bound_and_far_pairs_skip_the_exact_query():
+    a, b = prepare_part(SEAT), prepare_part(_leg(0.3))
+    assert sphere_gap(a, b) <= exact_distance(a, b) + 1e-12
+    far = prepare_part(_box([0.05, 0.4, 0.05], [5.0, 0.0, 0.0]))
+    threshold = adjacency_threshold(a, far)
+    assert sphere_gap(a, far) > threshold
+    assert adjacency_distance(a, far, threshold) is None
+    assert far._bvh is None  # decided without building the hierarchy
+
+
+def test_adj_ratio_option_moves_the_threshold():
+    threshold = _threshold(SEAT, _leg(0.01))
+    leg = _leg(1.5 * threshold)
+    meshes, labels = [SEAT, leg], ["seat", "leg"]
+    assert _adj(detect_sibling_relations(meshes, labels)) == []
+    loose = RelationConfig(adj_ratio=0.1)
+    (adj,) = _adj(detect_sibling_relations(meshes, labels, loose))
+    assert adj.dist == pytest.approx(1.5 * threshold, abs=1e-9)
+
+
+def test_part_without_geometry_gets_no_edges():
+    empty = PartMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+    edges = detect_sibling_relations([SEAT, empty, _leg(0.0)], ["seat", "x", "leg"])
+    assert {(e.part_a, e.part_b) for e in edges} == {(0, 2)}

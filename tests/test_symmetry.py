@@ -1,0 +1,191 @@
+"""Symmetry detection between sibling parts: reflections of off-centre geometry,
+rotations by any angle, translations, near misses rejected, noisy copies accepted,
+independence of vertex order, tessellation and sampling seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from partgraph.hierarchy import PartMesh
+from partgraph.relations.detect import RelationConfig, detect_sibling_relations
+from partgraph.relations.features import prepare_part
+from partgraph.relations.symmetry import (
+    axis_angle_rotation,
+    fit_symmetry,
+    reflection_transform,
+    rotation_transform,
+    transform_from_params,
+)
+
+
+def _mesh(m: trimesh.Trimesh) -> PartMesh:
+    return PartMesh(np.asarray(m.vertices), np.asarray(m.faces))
+
+
+def _box(size, centre) -> trimesh.Trimesh:
+    box = trimesh.creation.box(size)
+    box.apply_translation(centre)
+    return box
+
+
+def _bracket() -> PartMesh:
+    """An asymmetric part (no symmetry of its own) whose bulk is far from its box
+    centre: a bar, an upright at one end and a block sticking out at the other."""
+    pieces = [
+        _box([0.40, 0.08, 0.10], [0.0, 0.0, 0.0]),
+        _box([0.08, 0.30, 0.10], [-0.16, 0.19, 0.0]),
+        _box([0.10, 0.10, 0.22], [0.15, 0.0, 0.16]),
+    ]
+    return _mesh(trimesh.util.concatenate(pieces))
+
+
+def _moved(mesh: PartMesh, matrix: np.ndarray, translation: np.ndarray) -> PartMesh:
+    return PartMesh(mesh.vertices @ matrix.T + translation, mesh.faces)
+
+
+def _maps_onto(edge_type, params, a: PartMesh, b: PartMesh, tol=1e-4) -> bool:
+    """The edge's transform carries a's vertices onto b's vertex set."""
+    matrix, translation = transform_from_params(edge_type, params)
+    mapped = a.vertices @ matrix.T + translation
+    return bool(cKDTree(b.vertices).query(mapped)[0].max() < tol)
+
+
+def _types(edges) -> set[str]:
+    return {e.type for e in edges}
+
+
+def _edge(edges, kind):
+    return next(e for e in edges if e.type == kind)
+
+
+def test_reflection_of_off_centre_geometry_is_exact():
+    a = _moved(_bracket(), np.eye(3), np.array([0.45, 0.1, 0.05]))
+    normal = np.array([1.0, 0.25, -0.1]) / np.linalg.norm([1.0, 0.25, -0.1])
+    matrix, translation = reflection_transform(np.array([0.02, 0.0, 0.0]), normal)
+    b = _moved(a, matrix, translation)
+    edges = detect_sibling_relations([a, b], ["arm", "arm"])
+    assert "REF_SYM" in _types(edges)
+    ref = _edge(edges, "REF_SYM")
+    assert ref.dist < 1e-5
+    assert abs(abs(np.dot(ref.params[3:6], normal)) - 1) < 1e-6
+    # The reported point lies on the mirror plane.
+    assert abs(np.dot(np.array(ref.params[:3]) - [0.02, 0, 0], normal)) < 1e-6
+    assert _maps_onto("REF_SYM", ref.params, a, b)
+
+
+@pytest.mark.parametrize("degrees", [72, 90, 180])
+def test_rotation_by_any_angle(degrees):
+    a = _moved(_bracket(), np.eye(3), np.array([0.5, 0.0, 0.1]))
+    axis = np.array([0.0, 1.0, 0.0])
+    pivot = np.array([0.05, 0.3, -0.02])
+    matrix, translation = rotation_transform(pivot, axis, np.radians(degrees))
+    b = _moved(a, matrix, translation)
+    edges = detect_sibling_relations([a, b], ["leg", "leg"])
+    assert "ROT_SYM" in _types(edges)
+    rot = _edge(edges, "ROT_SYM")
+    assert rot.dist < 1e-5
+    got_axis = np.array(rot.params[3:6])
+    assert abs(abs(np.dot(got_axis, axis)) - 1) < 1e-6
+    # A rotation by -x about -axis is the same rotation; compare the signed angle.
+    signed = rot.params[6] * np.sign(np.dot(got_axis, axis))
+    assert np.isclose(np.degrees(signed) % 360, degrees % 360, atol=1e-3)
+    # The pivot is on the true axis.
+    off = np.array(rot.params[:3]) - pivot
+    assert np.linalg.norm(off - np.dot(off, axis) * axis) < 1e-6
+    assert _maps_onto("ROT_SYM", rot.params, a, b)
+    # The asymmetric bracket has no mirror or translated copy here.
+    assert "TRANS_SYM" not in _types(edges)
+
+
+def test_five_leg_star_base_rotations():
+    arm = _box([0.30, 0.04, 0.06], [0.2, 0.0, 0.0])
+    caster = _box([0.05, 0.08, 0.05], [0.33, -0.05, 0.0])
+    leg = _mesh(trimesh.util.concatenate([arm, caster]))
+    legs = []
+    for k in range(5):
+        matrix = axis_angle_rotation(np.array([0.0, 1.0, 0.0]), 2 * np.pi * k / 5)
+        legs.append(_moved(leg, matrix, np.zeros(3)))
+    edges = detect_sibling_relations(legs, ["leg"] * 5)
+    rotations = {(e.part_a, e.part_b): e for e in edges if e.type == "ROT_SYM"}
+    assert set(rotations) == {(i, j) for i in range(5) for j in range(i + 1, 5)}
+    for (i, j), edge in rotations.items():
+        assert _maps_onto("ROT_SYM", edge.params, legs[i], legs[j])
+
+
+def test_translated_slats():
+    slat = _mesh(trimesh.creation.cylinder(radius=0.015, height=0.5, sections=24))
+    slats = [_moved(slat, np.eye(3), np.array([0.12 * k, 0.3, -0.2])) for k in range(4)]
+    edges = detect_sibling_relations(slats, ["back_slat"] * 4)
+    trans = {(e.part_a, e.part_b): e for e in edges if e.type == "TRANS_SYM"}
+    assert set(trans) == {(i, j) for i in range(4) for j in range(i + 1, 4)}
+    for (i, j), edge in trans.items():
+        assert np.allclose(edge.params, [0.12 * (j - i), 0.0, 0.0], atol=1e-6)
+        assert edge.dist < 1e-5
+
+
+def test_shorter_leg_is_not_a_copy():
+    long_leg = _mesh(_box([0.05, 0.50, 0.05], [0.0, 0.0, 0.0]))
+    short_leg = _mesh(_box([0.05, 0.40, 0.05], [0.4, 0.05, 0.0]))
+    edges = detect_sibling_relations([long_leg, short_leg], ["leg", "leg"])
+    assert not _types(edges) & {"REF_SYM", "ROT_SYM", "TRANS_SYM"}
+    # The fitting error itself rejects it, not only the cheap pre-test.
+    a, b = prepare_part(long_leg), prepare_part(short_leg)
+    threshold = 0.05 * (a.radius + b.radius) / 2
+    for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):
+        fit = fit_symmetry(kind, a, b, threshold)
+        assert fit is None or fit.error > 1.5 * threshold, kind
+
+
+def test_noisy_copy_is_accepted():
+    rng = np.random.default_rng(3)
+    base = trimesh.creation.box([0.06, 0.5, 0.06]).subdivide().subdivide()
+    a = _mesh(base)
+    noisy = base.vertices + rng.normal(scale=1e-4, size=base.vertices.shape) + [0.45, 0, 0]
+    b = PartMesh(noisy, base.faces)
+    edges = detect_sibling_relations([a, b], ["leg", "leg"])
+    assert {"TRANS_SYM", "REF_SYM", "ROT_SYM"} <= _types(edges)
+    threshold = 0.05 * 0.25
+    assert _edge(edges, "TRANS_SYM").dist < 0.1 * threshold
+    assert np.allclose(_edge(edges, "TRANS_SYM").params, [0.45, 0, 0], atol=2e-4)
+
+
+def test_independent_of_vertex_order_tessellation_and_seed():
+    a = _moved(_bracket(), np.eye(3), np.array([0.4, 0.0, 0.0]))
+    matrix, translation = rotation_transform(np.zeros(3), np.array([0, 1.0, 0]), np.radians(90))
+    b = _moved(a, matrix, translation)
+    # b again, re-tessellated (each triangle split in four) and in shuffled order.
+    fine = trimesh.Trimesh(b.vertices, b.faces, process=False).subdivide()
+    rng = np.random.default_rng(0)
+    perm = rng.permutation(len(fine.vertices))
+    inverse = np.argsort(perm)
+    faces = inverse[np.asarray(fine.faces)][rng.permutation(len(fine.faces))]
+    b2 = PartMesh(np.asarray(fine.vertices)[perm], faces)
+    results = []
+    for mesh_b in (b, b2):
+        for seed in (0, 7):
+            edges = detect_sibling_relations([a, mesh_b], ["x", "x"], RelationConfig(seed=seed))
+            results.append(edges)
+    for edges in results:
+        assert _types(edges) == _types(results[0]) == {"ROT_SYM"}
+        rot = _edge(edges, "ROT_SYM")
+        assert np.allclose(rot.params, _edge(results[0], "ROT_SYM").params, atol=1e-5)
+
+
+def test_same_label_rule_and_all_pairs():
+    a = _mesh(_box([0.05, 0.5, 0.05], [0, 0, 0]))
+    b = _mesh(_box([0.05, 0.5, 0.05], [0.5, 0, 0]))
+    assert detect_sibling_relations([a, b], ["leg", "arm"]) == []
+    edges = detect_sibling_relations([a, b], ["leg", "arm"], RelationConfig(same_label_only=False))
+    assert "TRANS_SYM" in _types(edges)
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="adj_ratio"):
+        RelationConfig(adj_ratio=0)
+    with pytest.raises(ValueError, match="types"):
+        RelationConfig(types=("ADJ", "MIRROR"))
+    with pytest.raises(ValueError, match="labels"):
+        detect_sibling_relations([_bracket()], ["a", "b"])
