@@ -12,6 +12,7 @@ shape is complete, and a run killed at any moment leaves no half-written file.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from partgraph.dataset.config import ShapeTask
-from partgraph.hierarchy import Part, Shape
+from partgraph.hierarchy import Box, Part, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
 from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
@@ -74,12 +75,19 @@ def box_stage(shape: Shape) -> None:
     """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree."""
     from partgraph.geometry.obb import fit_obb
 
+    # A parent whose only child holds all its geometry (PartNet's chains such as
+    # chair_back/back_surface/back_single_surface) has the very same vertex array:
+    # fit it once. fit_obb is deterministic, so this changes no byte of the output.
+    fitted: dict[bytes, Box] = {}
     for part in shape.parts():
         vertices = part.subtree_mesh().vertices
-        try:
-            part.box = fit_obb(vertices)
-        except ValueError as exc:
-            raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
+        key = hashlib.sha1(vertices.tobytes()).digest() + str(vertices.shape).encode()
+        if key not in fitted:
+            try:
+                fitted[key] = fit_obb(vertices)
+            except ValueError as exc:
+                raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
+        part.box = fitted[key]
 
 
 def sample_stage(shape: Shape, count: int, seed: int) -> None:

@@ -139,7 +139,7 @@ def _dask(tasks: list[ShapeTask], address: str) -> Iterator[dict[str, Any]]:
             "--dask-scheduler needs dask.distributed, which is not installed:"
             " pip install 'dask[distributed]' (or partgraph[dask])"
         ) from None
-    client = Client(address, set_as_default=False)
+    client = Client(address)
     futures = []
     try:
         # pure=False: every task runs even if an identical one ran before.
