@@ -1,0 +1,161 @@
+"""Chamfer distances between point clouds, as full matrices computed in chunks (torch).
+
+Two reductions are pinned here and used everywhere in the metrics:
+
+* ``squared`` (the point-cloud generation literature, Achlioptas et al. 2018, Yang et
+  al. 2019): ``mean_a min_b |a - b|^2 + mean_b min_a |a - b|^2`` (sum of the two means);
+* ``euclidean`` (non-squared, the StructureNet paper's E_P / quality / coverage):
+  ``(mean_a min_b |a - b| + mean_b min_a |a - b|) / 2`` (average of the two means), so a
+  pair of shapes inside the unit sphere has a value in [0, 2].
+
+Both come out of one pass: a nearest-neighbour minimum of squared distances is also the
+square of the non-squared minimum (sqrt is monotone), so each block of squared distances
+is reduced once and both matrices are filled from the same minima.
+
+A block of ``ca x cb`` shape pairs is one matrix product ``(ca P, 3) x (3, cb Q)``
+(``|a|^2 + |b|^2 - 2 a.b``), reduced over both point axes; the block size is chosen so
+that ``ca * cb * P * Q`` stays under ``max_elements`` (the memory the block needs is 4 or
+8 bytes per element). Runs on whatever device the points are moved to (CPU or CUDA).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+DEFAULT_MAX_ELEMENTS = 1 << 25
+"""Squared distances held at once by one block (128 MiB in float32)."""
+
+
+@dataclass(frozen=True)
+class ChamferMatrices:
+    """Both reductions of the chamfer distance, each (A, B) float64 numpy, row i = cloud i
+    of the first set, column j = cloud j of the second (see the module docstring)."""
+
+    squared: np.ndarray
+    euclidean: np.ndarray
+
+
+def pick_device(device: str | torch.device | None = None) -> torch.device:
+    """``device`` when given, else CUDA when available, else CPU."""
+    if device is not None:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def _as_clouds(points: np.ndarray | Tensor, what: str) -> Tensor:
+    t = torch.as_tensor(points)
+    if t.ndim != 3 or t.shape[2] != 3 or t.shape[1] == 0:
+        raise ValueError(
+            f"{what}: expected point clouds (N, P, 3) with P > 0, got {tuple(t.shape)}"
+        )
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{what}: point clouds contain non-finite values")
+    return t
+
+
+def _block_minima(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
+    """Nearest-neighbour squared distances within every pair of a block.
+
+    a (ca, P, 3), b (cb, Q, 3) -> (ca, cb, P) min over b's points, (ca, cb, Q) min over a's.
+    """
+    ca, p, _ = a.shape
+    cb, q, _ = b.shape
+    flat_a = a.reshape(ca * p, 3)
+    flat_b = b.reshape(cb * q, 3)
+    # |a|^2 + |b|^2 - 2 a.b as one GEMM; the expansion can dip below 0 by rounding.
+    d = torch.addmm((flat_b * flat_b).sum(1)[None, :], flat_a, flat_b.T, alpha=-2.0)
+    d += (flat_a * flat_a).sum(1)[:, None]
+    d = d.view(ca, p, cb, q)
+    a_to_b = d.amin(dim=3).clamp_min_(0.0).permute(0, 2, 1)  # (ca, cb, P)
+    b_to_a = d.amin(dim=1).clamp_min_(0.0)  # (ca, cb, Q)
+    return a_to_b, b_to_a
+
+
+def _reduce(a_to_b: Tensor, b_to_a: Tensor) -> tuple[Tensor, Tensor]:
+    squared = a_to_b.mean(-1) + b_to_a.mean(-1)
+    euclidean = (a_to_b.sqrt().mean(-1) + b_to_a.sqrt().mean(-1)) / 2.0
+    return squared, euclidean
+
+
+def block_shape(p: int, q: int, max_elements: int, rows: int, cols: int) -> tuple[int, int]:
+    """Rows and columns of shape pairs per block so ``ca * cb * p * q <= max_elements``
+    (at least one pair), squarish so both clouds' norms are reused."""
+    pairs = max(1, max_elements // (p * q))
+    side = max(1, int(np.sqrt(pairs)))
+    ca = min(rows, side)
+    cb = min(cols, max(1, pairs // ca))
+    return ca, cb
+
+
+def chamfer_matrices(
+    a: np.ndarray | Tensor,
+    b: np.ndarray | Tensor | None = None,
+    device: str | torch.device | None = None,
+    dtype: torch.dtype = torch.float32,
+    max_elements: int = DEFAULT_MAX_ELEMENTS,
+    progress: Callable[[int], None] | None = None,
+) -> ChamferMatrices:
+    """Chamfer distances between every cloud of ``a`` (A, P, 3) and every cloud of ``b``
+    (B, Q, 3), or of ``a`` with itself when ``b`` is None (then only the upper triangle is
+    computed and mirrored; the diagonal is 0).
+
+    ``dtype`` float32 is fast and accurate to ~1e-6 absolute on squared distances of
+    unit-scale clouds; float64 for reference values. ``progress`` is called with the
+    number of shape pairs finished after each block.
+    """
+    dev = pick_device(device)
+    ta = _as_clouds(a, "first set").to(device=dev, dtype=dtype)
+    symmetric = b is None
+    tb = ta if symmetric else _as_clouds(b, "second set").to(device=dev, dtype=dtype)
+    n_a, n_b = ta.shape[0], tb.shape[0]
+    squared = np.zeros((n_a, n_b))
+    euclidean = np.zeros((n_a, n_b))
+    ca, cb = block_shape(ta.shape[1], tb.shape[1], max_elements, n_a, n_b)
+    if symmetric:
+        ca = cb = min(ca, cb)  # square blocks tile the upper triangle exactly
+    with torch.no_grad():
+        for i in range(0, n_a, ca):
+            for j in range(i if symmetric else 0, n_b, cb):
+                sq, eu = _reduce(*_block_minima(ta[i : i + ca], tb[j : j + cb]))
+                rows, cols = sq.shape
+                squared[i : i + rows, j : j + cols] = sq.double().cpu().numpy()
+                euclidean[i : i + rows, j : j + cols] = eu.double().cpu().numpy()
+                if progress is not None:
+                    progress(rows * cols)
+    if symmetric:
+        upper = np.triu(np.ones((n_a, n_a), dtype=bool), 1)
+        squared = np.where(upper, squared, squared.T)
+        euclidean = np.where(upper, euclidean, euclidean.T)
+        np.fill_diagonal(squared, 0.0)
+        np.fill_diagonal(euclidean, 0.0)
+    return ChamferMatrices(squared, euclidean)
+
+
+def chamfer_pair(a: np.ndarray | Tensor, b: np.ndarray | Tensor) -> tuple[float, float]:
+    """(squared, euclidean) chamfer of two clouds (P, 3), (Q, 3), in float64 by direct
+    differences (no norm expansion): the reference the matrix code is tested against."""
+    ta = torch.as_tensor(a, dtype=torch.float64)
+    tb = torch.as_tensor(b, dtype=torch.float64)
+    d = ((ta[:, None, :] - tb[None, :, :]) ** 2).sum(-1)
+    sq, eu = _reduce(d.amin(1), d.amin(0))
+    return float(sq), float(eu)
+
+
+def weighted_chamfer_euclidean(pa: Tensor, wa: Tensor, pb: Tensor, wb: Tensor) -> Tensor:
+    """Non-squared chamfer of weighted point sets, (..., P, 3), (..., P), (..., Q, 3),
+    (..., Q) -> (...,): ``(sum_i wa_i min_j |a_i - b_j| + sum_j wb_j min_i |a_i - b_j|) / 2``
+    with each weight vector summing to 1 (area-weighted box samples). Use float64 for
+    values near 0 (the norm expansion loses ~1e-8 absolute there; float32 ~1e-4)."""
+    # |a|^2 + |b|^2 - 2 a.b: a batched GEMM instead of a (..., P, Q, 3) difference tensor.
+    d = torch.matmul(pa, pb.transpose(-1, -2)).mul_(-2.0)
+    d += (pa * pa).sum(-1)[..., :, None]
+    d += (pb * pb).sum(-1)[..., None, :]
+    d.clamp_min_(0.0)
+    a_to_b = d.amin(-1).sqrt()
+    b_to_a = d.amin(-2).sqrt()
+    return ((a_to_b * wa).sum(-1) + (b_to_a * wb).sum(-1)) / 2.0
