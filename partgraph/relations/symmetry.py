@@ -19,12 +19,14 @@ parts' samples, projected after every step onto the symmetry type (a pure
 translation, a reflection, or a rotation without screw motion).
 
 The fitting error (:func:`fitting_error`) is measured against the surfaces, not
-against a second sample: the larger of the two directions' ``quantile``-th
-percentile of exact point-to-surface distances (samples of a mapped onto the
-surface of b, samples of b mapped back onto the surface of a). True symmetries
-score ~0 whatever the sampling seed or tessellation; a part that is longer than
-its partner leaves a whole region of points off the partner's surface, which a
-high percentile sees and a mean over all points dilutes.
+against a second sample: the larger over the two directions of the largest
+(``quantile`` = 1; a lower quantile tolerates a fraction of misfit surface) exact
+point-to-surface distance of the samples (samples of a mapped onto the surface
+of b, samples of b mapped back onto the surface of a): a sampled two-sided
+Hausdorff distance. True symmetries score ~0 whatever the sampling seed or
+tessellation; a part that is longer or wider than its partner leaves a region
+of points off the partner's surface, which the maximum sees and a mean over
+all points dilutes.
 """
 
 from __future__ import annotations
@@ -83,8 +85,8 @@ class FitSettings:
     score_points: int = 32
     icp_points: int = 64
     icp_iterations: int = 6
-    error_points: int = 160
-    quantile: float = 0.9
+    error_points: int = 192
+    quantile: float = 1.0
     candidates: int = 3
     extent_tolerance: float = 0.15
     min_rotation: float = np.radians(5.0)
@@ -258,7 +260,7 @@ def fitting_error(
     matrix: np.ndarray,
     translation: np.ndarray,
     points: int = 192,
-    quantile: float = 0.9,
+    quantile: float = 1.0,
     stop_above: float = np.inf,
 ) -> float:
     """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
