@@ -92,15 +92,16 @@ def test_committed_set_is_what_the_generator_writes(tmp_path):
 
 
 def test_same_seed_same_bytes_other_seed_other_shapes(tmp_path):
-    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
-    for out, seed in ((a, 5), (b, 5), (c, 6)):
-        generate(out, 3, seed=seed)
+    a, b, c = (
+        write_shape(tmp_path / k, "Chair", 4, seed=s) for k, s in (("a", 5), ("b", 5), ("c", 6))
+    )
     assert tree_files(a) == tree_files(b)
     assert tree_files(c) != tree_files(a)
-    # Shape i does not depend on how many shapes are generated.
-    write_shape(tmp_path / "single", "Table", 0, seed=5)
-    assert tree_files(tmp_path / "single" / "data_v0" / "920000") == tree_files(
-        a / "data_v0" / "920000"
+    # Shape i does not depend on how many shapes are generated with it.
+    generate(tmp_path / "set", 2, seed=5, categories=["Table"])
+    write_shape(tmp_path / "one", "Table", 1, seed=5)
+    assert tree_files(tmp_path / "one" / "data_v0" / "920001") == tree_files(
+        tmp_path / "set" / "data_v0" / "920001"
     )
 
 
