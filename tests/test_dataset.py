@@ -275,7 +275,10 @@ def test_bad_shapes_are_reported_and_the_rest_written(tmp_path):
     summary = build_dataset(config(root, out, workers=1, category="table"))
     assert summary.failed == len(BAD_KINDS)  # every bad shape is a Table
     assert summary.stats["categories"]["Table"]["written"] == 0
-    summary = build_dataset(config(root, out, workers=1))
+    summary = build_dataset(config(root, out, workers=1, category="Chair"))
+    assert summary.skipped == 0 and summary.written == 2
+    # stats.json covers every category built into this folder, not only the last one
+    assert sorted(summary.stats["categories"]) == ["Chair", "Table"]
     assert summary.stats["total"]["written"] == 2
     assert summary.stats["total"]["failed"] == len(BAD_KINDS)
     report = {line["anno_id"]: line for line in map(json.loads, (out / "report.jsonl").open())}

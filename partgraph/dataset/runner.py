@@ -58,13 +58,21 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
-def _select(config: BuildConfig) -> list[ShapeEntry]:
-    entries = select(scan_shapes(config.partnet_root), config.category)
+def _select(config: BuildConfig) -> tuple[list[ShapeEntry], list[ShapeEntry]]:
+    """(shapes to build, shapes the dataset-wide files cover). The second adds the
+    categories an earlier run already wrote into ``out``, so building Chair then Table
+    into one folder leaves a ``stats.json`` that covers both."""
+    found = scan_shapes(config.partnet_root)
+    entries = select(found, config.category)
     if not entries:
         raise BuildConfigError(
             f"no shape of category {config.category!r} under {config.partnet_root}"
         )
-    return entries
+    covered = {e.category for e in entries if e.category}
+    covered |= {c for c in {e.category for e in found if e.category}
+                if hier_dir(config.out, c).is_dir()}
+    chosen = set(entries)
+    return entries, [e for e in found if e.category in covered or e in chosen]
 
 
 def _tasks(config: BuildConfig, entries: list[ShapeEntry]) -> tuple[list[ShapeTask], int]:
@@ -166,7 +174,7 @@ def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str,
 
 
 def _stats_config(config: BuildConfig) -> dict[str, Any]:
-    return {"category": config.category, "max_children": config.max_children,
+    return { "max_children": config.max_children,
             "points": config.points, "seed": config.seed, "splits": config.splits}
 
 
@@ -179,7 +187,7 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
     half-written is left under a final name, and the same call resumes the job.
     """
     start = time.monotonic()
-    entries = _select(config)
+    entries, covered = _select(config)
     tasks, skipped = _tasks(config, entries)
     summary = BuildSummary(selected=len(entries), to_process=len(tasks), skipped=skipped)
     if config.shard is None:
@@ -197,7 +205,7 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
         progress.close()
     summary.wall_s = time.monotonic() - start
     if not summary.interrupted and config.shard is None:
-        summary.stats = finalize(config.out, entries, config.splits, config.max_children,
+        summary.stats = finalize(config.out, covered, config.splits, config.max_children,
                                  _stats_config(config), wall_s=summary.wall_s)
     return summary
 
@@ -205,7 +213,7 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
 def merge_dataset(config: BuildConfig) -> dict[str, Any]:
     """Write the dataset-wide files from what every shard left on disk (no shape is
     built). Use the options the shards used; safe to repeat."""
-    entries = _select(config)
-    remove_temp_files(config.out, {e.category for e in entries if e.category})
-    return finalize(config.out, entries, config.splits, config.max_children,
+    entries, covered = _select(config)
+    remove_temp_files(config.out, {e.category for e in covered if e.category})
+    return finalize(config.out, covered, config.splits, config.max_children,
                     _stats_config(config))

@@ -10,7 +10,7 @@ never silently dropped.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from partgraph.dataset.config import ALL_CATEGORIES, shard_of
@@ -60,6 +60,13 @@ def scan_shapes(root: str | Path) -> list[ShapeEntry]:
     """Every shape folder under ``root`` (see :func:`find_shape_folders`), sorted by
     (category, anno_id)."""
     entries = [_entry(folder) for folder in find_shape_folders(root)]
+    # Categories without bundled semantics keep their meta.json spelling; 'bottle' and
+    # 'Bottle' must still be one category (one bottle_hier folder): use one spelling.
+    spelling: dict[str, str] = {}
+    for entry in entries:
+        key = entry.category.lower()
+        spelling[key] = min(spelling.get(key, entry.category), entry.category)
+    entries = [replace(e, category=spelling[e.category.lower()]) for e in entries]
     return sorted(entries, key=lambda e: (e.category, anno_sort_key(e.anno_id)))
 
 
