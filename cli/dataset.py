@@ -93,6 +93,11 @@ def build_dataset_command(partnet_root: Path, category: str, out: Path, splits: 
         raise click.UsageError(str(exc)) from None
     except DaskUnavailableError as exc:
         raise click.ClickException(str(exc)) from None
+    except KeyboardInterrupt:
+        # Shapes on disk are complete; only the dataset-wide files may be stale.
+        click.echo("interrupted while writing split lists and stats.json; run the same"
+                   " command again (or with --merge) to write them", err=True)
+        sys.exit(130)
     done = summary.written + summary.failed
     if summary.interrupted:
         click.echo(
