@@ -28,3 +28,6 @@ cli.add_command(make_fixtures_command)
 from cli.relations import detect_relations_command  # noqa: E402
 
 cli.add_command(detect_relations_command)
+from cli.pointcloud import pretrain_parts_command  # noqa: E402
+
+cli.add_command(pretrain_parts_command)
