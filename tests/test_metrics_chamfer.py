@@ -137,3 +137,16 @@ def test_sampling_is_deterministic_and_needs_boxes():
         sample_shape(shape, 16)
     with pytest.raises(SamplingError, match="no surface area"):
         sample_boxes([_box([0, 0, 0], [0, 0, 1])], 8, name="flat")
+
+
+def test_kdtree_and_gemm_backends_agree():
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(5, 80, 3)).astype(np.float32)
+    b = rng.normal(size=(4, 60, 3)).astype(np.float32)
+    for second in (b, None):
+        tree = chamfer_matrices(a, second, backend="kdtree", threads=2)
+        dense = chamfer_matrices(a, second, backend="gemm", dtype=torch.float64)
+        np.testing.assert_allclose(tree.squared, dense.squared, atol=1e-9)
+        np.testing.assert_allclose(tree.euclidean, dense.euclidean, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown chamfer backend"):
+        chamfer_matrices(a, b, backend="faiss")

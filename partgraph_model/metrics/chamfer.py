@@ -16,15 +16,23 @@ A block of ``ca x cb`` shape pairs is one matrix product ``(ca P, 3) x (3, cb Q)
 (``|a|^2 + |b|^2 - 2 a.b``), reduced over both point axes; the block size is chosen so
 that ``ca * cb * P * Q`` stays under ``max_elements`` (the memory the block needs is 4 or
 8 bytes per element). Runs on whatever device the points are moved to (CPU or CUDA).
+
+On a CPU an exact KD-tree search (scipy ``cKDTree``, one tree a cloud, pairs spread over
+threads) is several times faster than the dense blocks, which are a GPU's strength;
+``backend="auto"`` picks the KD-tree on CPU and the GEMM blocks on CUDA. Both give the
+same distances (the KD-tree in float64).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 DEFAULT_MAX_ELEMENTS = 1 << 25
@@ -92,26 +100,28 @@ def block_shape(p: int, q: int, max_elements: int, rows: int, cols: int) -> tupl
     return ca, cb
 
 
-def chamfer_matrices(
-    a: np.ndarray | Tensor,
-    b: np.ndarray | Tensor | None = None,
-    device: str | torch.device | None = None,
-    dtype: torch.dtype = torch.float32,
-    max_elements: int = DEFAULT_MAX_ELEMENTS,
-    progress: Callable[[int], None] | None = None,
-) -> ChamferMatrices:
-    """Chamfer distances between every cloud of ``a`` (A, P, 3) and every cloud of ``b``
-    (B, Q, 3), or of ``a`` with itself when ``b`` is None (then only the upper triangle is
-    computed and mirrored; the diagonal is 0).
+BACKENDS = ("auto", "gemm", "kdtree")
 
-    ``dtype`` float32 is fast and accurate to ~1e-6 absolute on squared distances of
-    unit-scale clouds; float64 for reference values. ``progress`` is called with the
-    number of shape pairs finished after each block.
-    """
-    dev = pick_device(device)
-    ta = _as_clouds(a, "first set").to(device=dev, dtype=dtype)
-    symmetric = b is None
-    tb = ta if symmetric else _as_clouds(b, "second set").to(device=dev, dtype=dtype)
+
+def _symmetrize(m: ChamferMatrices) -> ChamferMatrices:
+    """Mirror the upper triangle onto the lower one; zero diagonal."""
+    n = m.squared.shape[0]
+    upper = np.triu(np.ones((n, n), dtype=bool), 1)
+    out = []
+    for x in (m.squared, m.euclidean):
+        x = np.where(upper, x, x.T)
+        np.fill_diagonal(x, 0.0)
+        out.append(x)
+    return ChamferMatrices(*out)
+
+
+def _gemm_matrices(
+    ta: Tensor,
+    tb: Tensor,
+    symmetric: bool,
+    max_elements: int,
+    progress: Callable[[int], None] | None,
+) -> ChamferMatrices:
     n_a, n_b = ta.shape[0], tb.shape[0]
     squared = np.zeros((n_a, n_b))
     euclidean = np.zeros((n_a, n_b))
@@ -127,13 +137,75 @@ def chamfer_matrices(
                 euclidean[i : i + rows, j : j + cols] = eu.double().cpu().numpy()
                 if progress is not None:
                     progress(rows * cols)
-    if symmetric:
-        upper = np.triu(np.ones((n_a, n_a), dtype=bool), 1)
-        squared = np.where(upper, squared, squared.T)
-        euclidean = np.where(upper, euclidean, euclidean.T)
-        np.fill_diagonal(squared, 0.0)
-        np.fill_diagonal(euclidean, 0.0)
     return ChamferMatrices(squared, euclidean)
+
+
+def _kdtree_matrices(
+    a: np.ndarray,
+    b: np.ndarray,
+    symmetric: bool,
+    threads: int,
+    progress: Callable[[int], None] | None,
+) -> ChamferMatrices:
+    trees_b = [cKDTree(x) for x in b]
+    trees_a = trees_b if symmetric else [cKDTree(x) for x in a]
+    n_a, n_b = len(a), len(b)
+
+    def row(i: int) -> tuple[np.ndarray, np.ndarray]:
+        sq, eu = np.zeros(n_b), np.zeros(n_b)
+        for j in range(i if symmetric else 0, n_b):
+            d1 = trees_b[j].query(a[i])[0]  # cKDTree releases the GIL: rows run in parallel
+            d2 = trees_a[i].query(b[j])[0]
+            sq[j] = np.mean(d1 * d1) + np.mean(d2 * d2)
+            eu[j] = (np.mean(d1) + np.mean(d2)) / 2.0
+        return sq, eu
+
+    squared = np.zeros((n_a, n_b))
+    euclidean = np.zeros((n_a, n_b))
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        for i, (sq, eu) in enumerate(pool.map(row, range(n_a))):
+            squared[i], euclidean[i] = sq, eu
+            if progress is not None:
+                progress(n_b - i if symmetric else n_b)
+    return ChamferMatrices(squared, euclidean)
+
+
+def chamfer_matrices(
+    a: np.ndarray | Tensor,
+    b: np.ndarray | Tensor | None = None,
+    device: str | torch.device | None = None,
+    dtype: torch.dtype = torch.float32,
+    max_elements: int = DEFAULT_MAX_ELEMENTS,
+    progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
+    threads: int | None = None,
+) -> ChamferMatrices:
+    """Chamfer distances between every cloud of ``a`` (A, P, 3) and every cloud of ``b``
+    (B, Q, 3), or of ``a`` with itself when ``b`` is None (then only the upper triangle is
+    computed and mirrored; the diagonal is 0).
+
+    ``backend``: ``gemm`` (dense blocks on ``device``; ``dtype`` float32 is accurate to
+    ~1e-6 absolute on squared distances of unit-scale clouds, float64 for reference
+    values), ``kdtree`` (exact, float64, CPU, ``threads`` workers, default all cores) or
+    ``auto`` (``kdtree`` when the device is a CPU). ``progress`` is called with the
+    number of shape pairs finished after each block or row.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown chamfer backend {backend!r}; expected one of {BACKENDS}")
+    dev = pick_device(device)
+    ta = _as_clouds(a, "first set")
+    symmetric = b is None
+    tb = ta if symmetric else _as_clouds(b, "second set")
+    if backend == "auto":
+        backend = "kdtree" if dev.type == "cpu" else "gemm"
+    if backend == "kdtree":
+        na, nb = ta.double().cpu().numpy(), tb.double().cpu().numpy()
+        threads = threads or os.cpu_count() or 1
+        out = _kdtree_matrices(na, nb, symmetric, threads, progress)
+    else:
+        ta, tb = ta.to(device=dev, dtype=dtype), tb.to(device=dev, dtype=dtype)
+        out = _gemm_matrices(ta, tb, symmetric, max_elements, progress)
+    return _symmetrize(out) if symmetric else out
 
 
 def chamfer_pair(a: np.ndarray | Tensor, b: np.ndarray | Tensor) -> tuple[float, float]:

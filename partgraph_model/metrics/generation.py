@@ -111,15 +111,17 @@ def generation_matrices(
     device: str | torch.device | None = None,
     max_elements: int = DEFAULT_MAX_ELEMENTS,
     progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
 ) -> GenerationMatrices:
     """Chamfer matrices of generated (G, P, 3) and reference (R, P, 3) point samples.
 
-    G x R + G(G+1)/2 + R(R+1)/2 pairs of clouds; ``progress`` gets pairs done per block.
+    G x R + G(G+1)/2 + R(R+1)/2 pairs of clouds; ``progress`` gets pairs done per block;
+    ``backend`` as in :func:`~partgraph_model.metrics.chamfer.chamfer_matrices`.
     """
-    gr = chamfer_matrices(generated, reference, device, max_elements=max_elements,
-                          progress=progress)  # fmt: skip
-    gg = chamfer_matrices(generated, None, device, max_elements=max_elements, progress=progress)
-    rr = chamfer_matrices(reference, None, device, max_elements=max_elements, progress=progress)
+    options = dict(device=device, max_elements=max_elements, progress=progress, backend=backend)
+    gr = chamfer_matrices(generated, reference, **options)
+    gg = chamfer_matrices(generated, None, **options)
+    rr = chamfer_matrices(reference, None, **options)
     return GenerationMatrices(gr.squared, gr.euclidean, gg.squared, rr.squared)
 
 
@@ -135,6 +137,7 @@ def generation_metrics(
     device: str | torch.device | None = None,
     max_elements: int = DEFAULT_MAX_ELEMENTS,
     progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
 ) -> dict[str, float]:
     """quality, coverage, mmd_cd, cov_cd, nna_cd of generated (G, P, 3) against reference
     (R, P, 3) point samples (see the module docstring)."""
@@ -143,6 +146,5 @@ def generation_metrics(
             f"generation metrics need shapes on both sides, got {len(generated)} generated"
             f" and {len(reference)} reference"
         )
-    return metrics_from_matrices(
-        generation_matrices(generated, reference, device, max_elements, progress)
-    )
+    matrices = generation_matrices(generated, reference, device, max_elements, progress, backend)
+    return metrics_from_matrices(matrices)
