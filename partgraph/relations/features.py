@@ -13,7 +13,7 @@ tessellation, except the samples, which are drawn with a fixed seed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,31 +55,69 @@ def principal_frame(covariance: np.ndarray) -> np.ndarray:
     return frame
 
 
-@dataclass(eq=False)
 class PartGeometry:
     """Cached geometry of one part (see the module docstring). Lengths in shape units.
 
-    ``spreads`` (3,) are the standard deviations of the surface along its principal
-    axes, largest first: like ``area`` and ``radius`` they are unchanged by any
-    rigid motion or mirror, so two parts whose values differ cannot be symmetric.
-    ``frames`` holds (rotation (3, 3), extents (3,)) pairs: the extents are the
-    ranges of the vertices along the frame's axes, used to pair up axes of two
-    parts before trying the frame-to-frame transforms.
+    Always computed: the cleaned ``mesh``, ``area``, area-weighted ``centroid``,
+    ``spreads`` and the bounding sphere (``sphere_center``, ``radius``). ``spreads``
+    (3,) are the standard deviations of the surface along its principal axes,
+    largest first: like ``area`` and ``radius`` they are unchanged by any rigid
+    motion or mirror, so two parts whose values differ cannot be symmetric.
+
+    Computed on first use (most parts never enter a symmetry test): ``frames``,
+    (rotation (3, 3), extents (3,)) pairs for the principal axes and the fitted
+    box, the extents being the ranges of the vertices along the frame's axes;
+    ``samples`` (S, 3) with unit ``normals`` (S, 3) and their KD-``tree``; the exact
+    point-to-surface and surface-to-surface query structures.
     """
 
-    mesh: PartMesh
-    area: float
-    centroid: np.ndarray
-    spreads: np.ndarray
-    sphere_center: np.ndarray
-    radius: float
-    frames: list[tuple[np.ndarray, np.ndarray]]
-    samples: np.ndarray
-    normals: np.ndarray
-    tree: cKDTree
-    _scene: object | None = field(default=None, repr=False)
-    _bvh: object | None = field(default=None, repr=False)
-    _origin: np.ndarray | None = field(default=None, repr=False)
+    def __init__(
+        self, mesh: PartMesh, samples: int = 256, seed: int = 0, box: Box | None = None
+    ) -> None:
+        self.mesh = mesh
+        self.area, self.centroid, self._covariance = surface_moments(mesh)
+        values = np.sort(np.linalg.eigvalsh(self._covariance))[::-1]
+        self.spreads = np.sqrt(np.clip(values, 0.0, None))
+        center, radius = bounding_sphere(mesh.vertices)
+        self.sphere_center = np.asarray(center, dtype=np.float64)
+        self.radius = float(radius)
+        self._box = box
+        self._sample_count = samples
+        self._seed = seed
+        self._scene = None
+        self._bvh = None
+        self._origin = mesh.vertices.mean(axis=0)
+
+    @cached_property
+    def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        from partgraph.geometry.obb import fit_obb
+
+        box = self._box if self._box is not None else fit_obb(self.mesh.vertices)
+        out = []
+        for rotation in (principal_frame(self._covariance), np.asarray(box.rotation)):
+            out.append((rotation, np.ptp(self.mesh.vertices @ rotation, axis=0)))
+        return out
+
+    @cached_property
+    def _sampled(self) -> tuple[np.ndarray, np.ndarray]:
+        from partgraph.geometry.sampling import sample_surface
+
+        points, normals = sample_surface(
+            self.mesh, count=self._sample_count, seed=self._seed, with_normals=True
+        )
+        return np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
+
+    @property
+    def samples(self) -> np.ndarray:
+        return self._sampled[0]
+
+    @property
+    def normals(self) -> np.ndarray:
+        return self._sampled[1]
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        return cKDTree(self.samples)
 
     # -- exact queries ---------------------------------------------------
 
@@ -89,7 +127,6 @@ class PartGeometry:
 
             # Centre the float32 scene on the part so precision does not depend on
             # where the shape sits in space.
-            self._origin = self.mesh.vertices.mean(axis=0)
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(
                 o3d.core.Tensor((self.mesh.vertices - self._origin).astype(np.float32)),
@@ -107,11 +144,10 @@ class PartGeometry:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0)
-        scene = self._raycasting_scene()
         query = o3d.core.Tensor((pts - self._origin).astype(np.float32))
         # One thread: the batches are small and the machine is shared.
-        found = scene.compute_closest_points(query, nthreads=1)["points"].numpy()
-        return np.linalg.norm(pts - self._origin - found.astype(np.float64), axis=1)
+        found = self._raycasting_scene().compute_closest_points(query, nthreads=1)["points"]
+        return np.linalg.norm(pts - self._origin - found.numpy().astype(np.float64), axis=1)
 
     def bvh(self):
         """FCL collision object of the cleaned mesh, built once."""
@@ -126,34 +162,12 @@ def prepare_part(
     """Cleaned mesh and cached geometry of one part, or None for a part without area.
 
     ``box`` is the part's fitted box when the caller already has it (the dataset
-    pipeline does); otherwise it is fitted here. ``samples`` surface samples with
-    normals are drawn with ``seed``.
+    pipeline does); otherwise it is fitted when first needed. ``samples`` surface
+    samples with normals are drawn with ``seed`` when first needed.
     """
-    from partgraph.geometry.obb import fit_obb
-    from partgraph.geometry.sampling import sample_surface
-
     cleaned = clean_mesh(mesh)
     if cleaned.is_empty or not np.all(np.isfinite(cleaned.vertices)):
         return None
-    area, centroid, covariance = surface_moments(cleaned)
-    if area <= 0:
+    if triangle_areas(cleaned.vertices, cleaned.faces).sum() <= 0:
         return None
-    sphere_center, radius = bounding_sphere(cleaned.vertices)
-    frames = []
-    for rotation in (principal_frame(covariance), (box or fit_obb(cleaned.vertices)).rotation):
-        proj = cleaned.vertices @ rotation
-        frames.append((np.asarray(rotation), np.ptp(proj, axis=0)))
-    points, normals = sample_surface(cleaned, count=samples, seed=seed, with_normals=True)
-    points = np.asarray(points, dtype=np.float64)
-    return PartGeometry(
-        mesh=cleaned,
-        area=area,
-        centroid=centroid,
-        spreads=np.sqrt(np.clip(np.sort(np.linalg.eigvalsh(covariance))[::-1], 0.0, None)),
-        sphere_center=np.asarray(sphere_center, dtype=np.float64),
-        radius=float(radius),
-        frames=frames,
-        samples=points,
-        normals=np.asarray(normals, dtype=np.float64),
-        tree=cKDTree(points),
-    )
+    return PartGeometry(cleaned, samples, seed, box)

@@ -283,24 +283,27 @@ def quick_scores(
     b: PartGeometry,
     transforms: list[tuple[np.ndarray, np.ndarray]],
     count: int,
+    two_sided: bool = True,
 ) -> np.ndarray:
-    """(C,) cheap two-sided scores of candidate transforms, on the KD-trees of the
-    samples: the mean distance to the nearest sample less the sample spacing, the
-    larger direction (a true symmetry scores <= ~0, a far-off candidate about its
-    misfit). All candidates go through the trees in one batched query."""
+    """(C,) cheap scores of candidate transforms, on the KD-trees of the samples: the
+    mean distance to the nearest sample less the sample spacing, the larger of the
+    two directions (a true symmetry scores <= ~0, a far-off candidate about its
+    misfit); ``two_sided=False`` scores a -> b only. All candidates go through the
+    trees in one batched query."""
     if not transforms:
         return np.zeros(0)
     mats = np.stack([m for m, _ in transforms])
     trans = np.stack([t for _, t in transforms])
-    inv_mats = np.transpose(mats, (0, 2, 1))
-    inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans)
-    fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
-    bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
-    fwd, _ = b.tree.query(fwd_pts.reshape(-1, 3))
-    bwd, _ = a.tree.query(bwd_pts.reshape(-1, 3))
     n = len(transforms)
-    spacing = np.sqrt(max(a.area, b.area) / len(a.samples))
-    return np.maximum(fwd.reshape(n, -1).mean(axis=1), bwd.reshape(n, -1).mean(axis=1)) - spacing
+    fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
+    score = b.tree.query(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
+    if two_sided:
+        inv_mats = np.transpose(mats, (0, 2, 1))
+        inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans)
+        bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
+        bwd = a.tree.query(bwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
+        score = np.maximum(score, bwd)
+    return score - np.sqrt(max(a.area, b.area) / len(a.samples))
 
 
 # ---------------------------------------------------------------------------
@@ -414,9 +417,15 @@ def _candidates_for(
                 (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
             )
             pool.insert(0, bisector)
+    keep = settings.candidates
+    if len(pool) > 2 * keep:
+        # Coarse one-sided pass on a few points, then the full score on the best.
+        coarse = quick_scores(a, b, pool, max(settings.score_points // 4, 4), two_sided=False)
+        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 2 * keep]
+        pool = [pool[i] for i in sorted(best)]
     scores = quick_scores(a, b, pool, settings.score_points)
     order = sorted(range(len(pool)), key=lambda i: (scores[i], i))
-    return [(*pool[i], float(scores[i])) for i in order[: settings.candidates]]
+    return [(*pool[i], float(scores[i])) for i in order[:keep]]
 
 
 def fit_symmetry(
