@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cli.main import cli
+from cli.fixtures import make_fixtures_command
 from partgraph.fixtures import (
     BAD_KINDS,
     FixtureError,
@@ -222,6 +222,13 @@ def test_ground_truth_matches_meshes(folder):
     parents = {p["id"]: p for p in gt["parents"]}
     assert set(parents) == {i for i, n in nodes.items() if "children" in n}
     meshes = {i: node_mesh(folder, n) for i, n in nodes.items()}
+    radii: dict[int, float] = {}
+
+    def radius(i: int) -> float:
+        if i not in radii:
+            radii[i] = bounding_sphere(meshes[i].vertices)[1]
+        return radii[i]
+
     for pid, parent in parents.items():
         kids = [c["id"] for c in nodes[pid]["children"]]
         assert parent["children"] == kids
@@ -229,21 +236,27 @@ def test_ground_truth_matches_meshes(folder):
         assert set(adj) == set(itertools.combinations(kids, 2))  # every sibling pair
         for (a, b), rel in adj.items():
             d = surface_distance(meshes[a], meshes[b])
-            ra, rb = bounding_sphere(meshes[a].vertices)[1], bounding_sphere(meshes[b].vertices)[1]
+            ra, rb = radius(a), radius(b)
             assert rel["dist"] == pytest.approx(d, abs=1e-9)
             assert rel["threshold"] == pytest.approx(0.05 * (ra + rb) / 2, rel=1e-9)
             assert rel["adjacent"] == (d < rel["threshold"])
+        # Each symmetry maps a's vertices onto b's surface and b's (mapped back)
+        # onto a's; points are pooled per target mesh to query each surface once.
+        queries: dict[int, list[np.ndarray]] = {}
         for rel in parent["relations"]:
             if rel["type"] == "ADJ":
                 continue
             assert rel["by_construction"] is True and rel["a"] < rel["b"]
-            a, b = meshes[rel["a"]], meshes[rel["b"]]
             m = _matrix(rel)
-            # a's vertices land on b's surface, and b's (mapped back) on a's.
-            assert point_surface_distance(P.apply(m, a.vertices), b).max() < 1e-5
-            assert point_surface_distance(P.apply(np.linalg.inv(m), b.vertices), a).max() < 1e-5
+            queries.setdefault(rel["b"], []).append(P.apply(m, meshes[rel["a"]].vertices))
+            inverse = np.linalg.inv(m)
+            queries.setdefault(rel["a"], []).append(P.apply(inverse, meshes[rel["b"]].vertices))
             if rel["type"] == "REF_SYM":
                 assert np.linalg.norm(rel["params"][3:6]) == pytest.approx(1.0)
+            if rel["type"] == "ROT_SYM":
+                assert 0 < rel["params"][6] <= np.pi + 1e-12
+        for target, points in queries.items():
+            assert point_surface_distance(np.concatenate(points), meshes[target]).max() < 1e-5
 
 
 def _relations(folder: Path, parent_name: str) -> list[list[dict]]:
@@ -390,11 +403,13 @@ def test_counts_and_cli(tmp_path):
     with pytest.raises(FixtureError, match="unknown categories"):
         split_count(3, ["Sofa"])
     result = CliRunner().invoke(
-        cli, ["make-fixtures", "--out", str(tmp_path), "--count", "2", "--categories", "Table"]
+        make_fixtures_command, ["--out", str(tmp_path), "--count", "2", "--categories", "Table"]
     )
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in (tmp_path / "data_v0").iterdir()) == ["920000", "920001"]
-    bad = CliRunner().invoke(cli, ["make-fixtures", "--out", str(tmp_path), "--categories", "Sofa"])
+    bad = CliRunner().invoke(
+        make_fixtures_command, ["--out", str(tmp_path), "--categories", "Sofa"]
+    )
     assert bad.exit_code != 0 and "unknown categories" in bad.output
     proc = subprocess.run(
         [
