@@ -195,6 +195,31 @@ def test_split_lists_are_consistent(full):
         assert semantics == bundled_semantics(category).to_text()
 
 
+def test_max_children_flags_shapes_and_keeps_them_out_of_the_clean_lists(full, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(full[0], out)
+    stats = merge_dataset(config(FIXTURES, out, max_children=3))  # rewrites lists from disk
+    report = [json.loads(line) for line in (out / "report.jsonl").open()]
+    flagged = {r["anno_id"] for r in report if r["status"] == "flagged"}
+    assert flagged and stats["total"]["flagged"] == len(flagged)
+    assert stats["total"]["written"] == 30 and stats["total"]["clean"] == 30 - len(flagged)
+    for category in CATEGORIES:
+        clean = sum((read_split_list(split_list_path(out, category, s, True)) for s in SPLITS), [])
+        every = sum((read_split_list(split_list_path(out, category, s, False)) for s in SPLITS),
+                    [])
+        assert len(every) == len(fixture_ids(category))  # flagged shapes are still listed
+        assert not flagged & set(clean)
+    for line in report:
+        if line["status"] == "flagged":
+            shape = read_shape(out, _category(line["anno_id"]), line["anno_id"])
+            assert shape.max_children() > 3
+            assert any("more than 3" in r for r in line["reasons"])
+
+
+def _category(anno_id: str) -> str:
+    return {"91": "Chair", "92": "Table", "93": "StorageFurniture"}[anno_id[:2]]
+
+
 def test_stats_match_the_files(full):
     out, summary = full
     stats = json.loads((out / "stats.json").read_text())
