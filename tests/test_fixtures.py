@@ -402,6 +402,9 @@ def test_counts_and_cli(tmp_path):
     assert sum(split_count(7, ["Chair", "Table", "StorageFurniture"]).values()) == 7
     with pytest.raises(FixtureError, match="unknown categories"):
         split_count(3, ["Sofa"])
+    # Category names are matched in any case; repeats count once.
+    (one,) = generate(tmp_path / "case", 1, categories=["storagefurniture", "StorageFurniture"])
+    assert one.name == "930000"
     result = CliRunner().invoke(
         make_fixtures_command, ["--out", str(tmp_path), "--count", "2", "--categories", "Table"]
     )
