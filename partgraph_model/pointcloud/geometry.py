@@ -1,0 +1,422 @@
+"""Point-cloud part geometry for the hierarchical VAE (``partgraph train --geometry pc``).
+
+The box model's part-geometry modules map a part's box (..., 10) to a feature and a
+feature back to a box. Here a part is its cloud, flattened to (..., 3P) so it travels
+through the same batch layout (``TreeBatch.boxes``, ``Level.child_box`` hold clouds):
+
+* :class:`CloudPartEncoder`: the pre-trained :class:`~.part_ae.PartEncoder`, frozen;
+* :class:`CloudPartDecoder`: the pre-trained :class:`~.part_ae.PartDecoder` (fine-tuned
+  by default), feature -> world-space cloud;
+* :class:`PointCloudVAE`: :class:`~partgraph_model.model.StructureNetVAE` with those
+  modules and the point-cloud versions of its geometry hooks: the geometry loss and the
+  matching cost are the squared chamfer distance between part clouds; structure
+  consistency runs on the oriented boxes of the decoded clouds (:func:`cloud_boxes`);
+  decoded parts carry their cloud (``Part.points``) and that box.
+
+Every node's cloud is supervised, internal nodes and the root included: the npz holds
+a cloud for every node and the decoder decodes every node's feature, as StructureNet's
+point-cloud model does.
+
+Oriented boxes of decoded clouds (:func:`cloud_boxes`) are a differentiable stand-in
+for :func:`partgraph.geometry.obb.fit_obb`: the axes are the principal axes of the
+cloud (computed without gradients, ordered by decreasing variance, right-handed), and
+the centre and size are the cloud's extent along them, so gradients reach the points
+through the extremes. A minimum-volume box search has no useful gradient, and PCA boxes
+of a box-like cloud are its box.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from partgraph.hierarchy import Box, Part, Shape
+from partgraph.io.semantics import Semantics
+from partgraph.io.structurenet import StructureNetFormatError, geo_dir, read_points_npz
+from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.pointcloud.chamfer import squared_chamfer
+from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, freeze
+
+GEOMETRY_KEY = "geometry"
+"""``ModelConfig.extra`` key naming the part geometry (``pc``); absent for boxes."""
+
+DEFAULT_MATCH_POINTS = 256
+"""Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
+
+
+class PointCloudDataError(ValueError):
+    """A dataset's clouds cannot be used by the point-cloud model; names shape and reason."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PCSettings:
+    """Point-cloud options of a model, stored in ``ModelConfig.extra``.
+
+    ``match_points``: points of each cloud used for the Hungarian matching cost (a fixed
+    stride subset, so matching costs M x n chamfers of that size instead of 1000 x
+    1000); ``loss_points``: points used by the geometry loss (all by default);
+    ``freeze_decoder``: keep the pre-trained part decoder fixed too.
+    """
+
+    part_ae: dict[str, Any]
+    match_points: int = DEFAULT_MATCH_POINTS
+    loss_points: int | None = None
+    freeze_decoder: bool = False
+
+    @property
+    def num_points(self) -> int:
+        return int(self.part_ae["num_points"])
+
+    def to_extra(self) -> dict[str, Any]:
+        return {GEOMETRY_KEY: "pc", "pc": dataclasses.asdict(self)}
+
+    @classmethod
+    def from_extra(cls, extra: dict[str, Any]) -> PCSettings:
+        if extra.get(GEOMETRY_KEY) != "pc" or "pc" not in extra:
+            raise ValueError("model config is not a point-cloud model (extra.geometry != 'pc')")
+        raw = dict(extra["pc"])
+        raw["part_ae"] = PartAEConfig.from_dict(raw["part_ae"]).to_dict()
+        return cls(**raw)
+
+
+def is_pointcloud_config(extra: dict[str, Any]) -> bool:
+    return extra.get(GEOMETRY_KEY) == "pc"
+
+
+# ---------------------------------------------------------------------------
+# Part modules
+
+
+class CloudPartEncoder(nn.Module):
+    """Flattened world clouds (..., 3P) -> part features (..., F); frozen."""
+
+    def __init__(self, config: PartAEConfig) -> None:
+        super().__init__()
+        self.num_points = config.num_points
+        self.encoder = PartAutoencoder(config).encoder
+        freeze(self.encoder)
+
+    def train(self, mode: bool = True) -> CloudPartEncoder:
+        # Stays in eval mode whatever the enclosing model does: it is a fixed function.
+        super().train(mode)
+        self.encoder.eval()
+        return self
+
+    def forward(self, flat: Tensor) -> Tensor:
+        lead = flat.shape[:-1]
+        clouds = flat.reshape(-1, self.num_points, 3)
+        # Frozen weights and data inputs: nothing upstream needs a gradient, so no graph.
+        with torch.no_grad():
+            return self.encoder(clouds).reshape(*lead, -1)
+
+
+class CloudPartDecoder(nn.Module):
+    """Part features (..., F) -> flattened world clouds (..., 3P)."""
+
+    def __init__(self, config: PartAEConfig) -> None:
+        super().__init__()
+        self.decoder = PartAutoencoder(config).decoder
+
+    def forward(self, feats: Tensor) -> Tensor:
+        lead = feats.shape[:-1]
+        points = self.decoder(feats.reshape(-1, feats.shape[-1])).points
+        return points.reshape(*lead, -1)
+
+
+# ---------------------------------------------------------------------------
+# Boxes of clouds
+
+
+def rotations_to_quaternions(rot: Tensor) -> Tensor:
+    """(..., 3, 3) proper rotations -> (..., 4) unit quaternions (w, x, y, z), w >= 0.
+
+    Shepperd's method, batched: each of the four candidate formulas is evaluated and the
+    one with the largest pivot kept (numerically stable for every rotation).
+    """
+    m = rot
+    t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    pivots = torch.stack(
+        [1 + t, 1 + 2 * m[..., 0, 0] - t, 1 + 2 * m[..., 1, 1] - t, 1 + 2 * m[..., 2, 2] - t],
+        dim=-1,
+    )
+    best = pivots.argmax(dim=-1, keepdim=True)
+    s = pivots.clamp_min(1e-12).sqrt() * 2  # 4w, 4x, 4y, 4z for the respective branch
+    s0, s1, s2, s3 = s.unbind(-1)
+    q0 = torch.stack([s0 / 4, (m[..., 2, 1] - m[..., 1, 2]) / s0,
+                      (m[..., 0, 2] - m[..., 2, 0]) / s0, (m[..., 1, 0] - m[..., 0, 1]) / s0], -1)
+    q1 = torch.stack([(m[..., 2, 1] - m[..., 1, 2]) / s1, s1 / 4,
+                      (m[..., 0, 1] + m[..., 1, 0]) / s1, (m[..., 0, 2] + m[..., 2, 0]) / s1], -1)
+    q2 = torch.stack([(m[..., 0, 2] - m[..., 2, 0]) / s2, (m[..., 0, 1] + m[..., 1, 0]) / s2,
+                      s2 / 4, (m[..., 1, 2] + m[..., 2, 1]) / s2], -1)
+    q3 = torch.stack([(m[..., 1, 0] - m[..., 0, 1]) / s3, (m[..., 0, 2] + m[..., 2, 0]) / s3,
+                      (m[..., 1, 2] + m[..., 2, 1]) / s3, s3 / 4], -1)
+    cands = torch.stack([q0, q1, q2, q3], dim=-2)  # (..., 4, 4)
+    q = torch.gather(cands, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def cloud_boxes(points: Tensor) -> Tensor:
+    """Oriented boxes (..., 10) (centre, size, quaternion) of clouds (..., P, 3).
+
+    Principal axes (no gradient) by decreasing variance, made right-handed; centre and
+    size from the extent of the points along them (differentiable). See the module
+    docstring for why this stands in for :func:`partgraph.geometry.obb.fit_obb`.
+    """
+    lead = points.shape[:-2]
+    pts = points.reshape(-1, points.shape[-2], 3)
+    mean = pts.mean(dim=1, keepdim=True)
+    with torch.no_grad():
+        centred = (pts - mean).double()
+        cov = centred.transpose(1, 2) @ centred / pts.shape[1]
+        # A tiny isotropic term keeps eigh well defined for flat or collapsed clouds.
+        cov = cov + 1e-12 * torch.eye(3, dtype=cov.dtype, device=cov.device)
+        _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues
+        axes = vecs.flip(-1)
+        det = torch.linalg.det(axes)
+        axes[..., 2] = axes[..., 2] * det.sign()[:, None]
+        axes = axes.to(pts.dtype)
+    local = (pts - mean) @ axes  # (K, P, 3)
+    lo, hi = local.min(dim=1).values, local.max(dim=1).values
+    size = hi - lo
+    center = mean[:, 0] + ((lo + hi) / 2)[:, None, :].matmul(axes.transpose(1, 2))[:, 0]
+    quat = rotations_to_quaternions(axes)
+    return torch.cat([center, size, quat], dim=-1).reshape(*lead, 10)
+
+
+def subsample(flat: Tensor, num_points: int, count: int | None) -> Tensor:
+    """(..., 3P) flattened clouds -> (K, count, 3): a fixed stride subset of each cloud
+    (the npz points are i.i.d. surface samples, so any fixed subset is a uniform one)."""
+    clouds = flat.reshape(-1, num_points, 3)
+    if count is None or count >= num_points:
+        return clouds
+    index = torch.linspace(0, num_points - 1, count, device=flat.device).round().long()
+    return clouds[:, index]
+
+
+# ---------------------------------------------------------------------------
+# Data
+
+
+def attach_clouds(
+    arrays: Any, root: str | os.PathLike, category: str, num_points: int
+) -> Any:
+    """``ShapeArrays`` with ``boxes`` replaced by the flattened npz clouds (N, 3P) float32.
+
+    Raises :class:`PointCloudDataError` when the npz is missing, its rows do not match
+    the hierarchy or its clouds do not have ``num_points`` finite points.
+    """
+    path = geo_dir(root, category) / f"{arrays.name}.npz"
+    try:
+        points = read_points_npz(path)
+    except StructureNetFormatError as exc:
+        raise PointCloudDataError(str(exc)) from None
+    n = len(arrays.labels)
+    if points.ndim != 3 or points.shape[0] != n or points.shape[2] != 3:
+        raise PointCloudDataError(
+            f"shape {arrays.name}: npz parts {points.shape} do not match {n} nodes"
+        )
+    if points.shape[1] != num_points:
+        raise PointCloudDataError(
+            f"shape {arrays.name}: clouds have {points.shape[1]} points, the part autoencoder"
+            f" expects {num_points}"
+        )
+    bad = np.flatnonzero(~np.isfinite(points).all(axis=(1, 2)))
+    if len(bad):
+        raise PointCloudDataError(f"shape {arrays.name}, part {int(bad[0])}: non-finite points")
+    flat = np.ascontiguousarray(points.reshape(n, -1), dtype=np.float32)
+    return dataclasses.replace(arrays, boxes=flat)
+
+
+def pointcloud_dataset(dataset: Any, root: str | os.PathLike, category: str, num_points: int):
+    """A ``ShapeDataset`` whose arrays carry clouds instead of boxes (in place; returned)."""
+    dataset.arrays = [attach_clouds(a, root, category, num_points) for a in dataset.arrays]
+    return dataset
+
+
+# ---------------------------------------------------------------------------
+# The model
+
+
+class PointCloudVAE(StructureNetVAE):
+    """The hierarchical graph VAE with point-cloud parts (see the module docstring).
+
+    ``config.extra`` must hold :class:`PCSettings` (``PCSettings.to_extra()``) and the
+    part autoencoder's feature size must equal ``config.feature``.
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__(config)
+        self.pc = PCSettings.from_extra(config.extra)
+        ae = PartAEConfig.from_dict(self.pc.part_ae)
+        if ae.feat_size != config.feature:
+            raise ValueError(
+                f"part autoencoder feature size {ae.feat_size} != model feature size"
+                f" {config.feature}"
+            )
+        self.box_encoder = CloudPartEncoder(ae)
+        self.box_decoder = CloudPartDecoder(ae)
+        if self.pc.freeze_decoder:
+            freeze(self.box_decoder)
+
+    def load_part_autoencoder(self, model: PartAutoencoder) -> None:
+        """Copy pre-trained weights into the part encoder and decoder (keeps them frozen)."""
+        self.box_encoder.encoder.load_state_dict(model.encoder.state_dict())
+        self.box_decoder.decoder.load_state_dict(model.decoder.state_dict())
+
+    @property
+    def num_points(self) -> int:
+        return self.pc.num_points
+
+    def shape_arrays(self, shapes: Sequence[Shape]) -> list:
+        """Arrays of shapes whose parts carry ``points`` (num_points, 3) on every node."""
+        out = []
+        for shape, arrays in zip(shapes, super().shape_arrays(shapes), strict=True):
+            parts = shape.parts()
+            missing = [p.id for p in parts if p.points is None]
+            if missing:
+                raise PointCloudDataError(f"shape {shape.name}: parts {missing} have no points")
+            pts = np.stack([np.asarray(p.points, dtype=np.float32) for p in parts])
+            if pts.shape[1:] != (self.num_points, 3):
+                raise PointCloudDataError(
+                    f"shape {shape.name}: clouds {pts.shape[1:]}, expected ({self.num_points}, 3)"
+                )
+            out.append(dataclasses.replace(arrays, boxes=pts.reshape(len(parts), -1)))
+        return out
+
+    # -- geometry hooks ------------------------------------------------------
+
+    def geometry_loss(self, pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
+        """Squared chamfer between decoded and ground-truth clouds (M, 3P) -> (M,); the
+        box-normal term has no point-cloud counterpart and is 0."""
+        lead = pred.shape[:-1]
+        a = subsample(pred, self.num_points, self.pc.loss_points)
+        b = subsample(gt, self.num_points, self.pc.loss_points)
+        chamfer = squared_chamfer(a, b).reshape(lead)
+        return {"box": chamfer, "orient": chamfer.new_zeros(lead)}
+
+    def match_cost(self, gt: Tensor, pred: Tensor) -> Tensor:
+        """(M, 3P) ground-truth children against (M, n, 3P) slots -> (M, n) chamfer costs."""
+        m, n = pred.shape[0], pred.shape[1]
+        with torch.no_grad():
+            a = subsample(gt, self.num_points, self.pc.match_points)  # (M, S, 3)
+            b = subsample(pred, self.num_points, self.pc.match_points)  # (M n, S, 3)
+            a = a[:, None].expand(m, n, *a.shape[1:]).reshape(b.shape)
+            return squared_chamfer(a, b).reshape(m, n)
+
+    def unused_geometry_loss(self, slot_out: Tensor, used: Tensor) -> Tensor:
+        """Unmatched slots: nothing to pull (a cloud has no size to shrink) -> zeros (G,)."""
+        return used.new_zeros(used.shape[0])
+
+    def relation_boxes(self, out: Tensor) -> Tensor:
+        """(N, 3P) decoded clouds -> (N, 10) their oriented boxes (:func:`cloud_boxes`)."""
+        return cloud_boxes(out.reshape(*out.shape[:-1], self.num_points, 3))
+
+    def set_part_geometry(self, part: Part, out: np.ndarray) -> None:
+        """A decoded part: its cloud (P, 3) float32 and the oriented box of that cloud."""
+        points = np.asarray(out, dtype=np.float64).reshape(self.num_points, 3)
+        part.points = points.astype(np.float32)
+        box = cloud_boxes(torch.from_numpy(points)[None])[0].numpy()
+        box[3:6] = np.maximum(box[3:6], 1e-9)  # a collapsed cloud still gives a valid box
+        part.box = Box.from_quat10(box)
+
+
+def write_points_json(shape: Shape) -> str:
+    """StructureNet JSON of a decoded shape with each node's cloud as ``geo`` (P x [x, y,
+    z]), as StructureNet's point-cloud outputs store it; keys otherwise as the dataset's."""
+    import json
+
+    from partgraph.io.structurenet import shape_to_json
+
+    tree = json.loads(shape_to_json(shape))
+    parts = shape.parts()
+
+    def add(node: dict) -> None:
+        pts = parts[node["id"]].points
+        if pts is not None:
+            node["geo"] = np.asarray(pts, dtype=np.float64).round(6).tolist()
+        for child in node.get("children", []):
+            add(child)
+
+    add(tree)
+    return json.dumps(tree, allow_nan=False) + "\n"
+
+
+def write_pointcloud_shape(shape: Shape, out_dir: str | os.PathLike) -> list[Path]:
+    """Write a decoded point-cloud shape: ``<name>.json`` (StructureNet JSON with ``geo``),
+    ``<name>.ply`` (leaf boxes of the clouds) and ``<name>_points.ply`` (every leaf's
+    points, coloured by label). Returns the files written, JSON first."""
+    from partgraph.export import export_shape
+    from partgraph.io.atomic import write_text_atomic
+
+    out_dir = Path(out_dir)
+    written = [write_text_atomic(out_dir / f"{shape.name}.json", write_points_json(shape))]
+    return written + export_shape(shape, out_dir / f"{shape.name}.ply")
+
+
+def make_pointcloud_model(config: ModelConfig, part_ae: PartAutoencoder) -> PointCloudVAE:
+    """A :class:`PointCloudVAE` for ``config`` (a box ``ModelConfig`` plus PC settings
+    already in ``extra``) initialised with a pre-trained part autoencoder."""
+    model = PointCloudVAE(config)
+    model.load_part_autoencoder(part_ae)
+    return model
+
+
+def pc_model_config(
+    semantics: Semantics,
+    part_ae: PartAutoencoder,
+    match_points: int = DEFAULT_MATCH_POINTS,
+    loss_points: int | None = None,
+    freeze_decoder: bool = False,
+    **kwargs: Any,
+) -> ModelConfig:
+    """``ModelConfig`` for a point-cloud model (feature size from the part autoencoder)."""
+    settings = PCSettings(part_ae.config.to_dict(), match_points, loss_points, freeze_decoder)
+    kwargs.setdefault("feature", part_ae.config.feat_size)
+    extra = dict(kwargs.pop("extra", {}))
+    extra.update(settings.to_extra())
+    return ModelConfig.from_semantics(semantics, extra=extra, **kwargs)
+
+
+def part_encoder_path(run: str | os.PathLike) -> Path:
+    """The checkpoint ``--part-encoder RUN`` names (best of a run folder, or a file)."""
+    from partgraph_model.pointcloud.pretrain import checkpoint_path
+
+    return checkpoint_path(run, "best")
+
+
+# ---------------------------------------------------------------------------
+# One-line hooks for the training, checkpoint and sampling code
+
+
+def build_model(config: ModelConfig) -> StructureNetVAE:
+    """The model a config describes: :class:`PointCloudVAE` when ``extra`` says ``pc``,
+    else the box :class:`StructureNetVAE` (weights come from the checkpoint)."""
+    return PointCloudVAE(config) if is_pointcloud_config(config.extra) else StructureNetVAE(config)
+
+
+def prepare_dataset(dataset: Any, root: str | os.PathLike, category: str, config: ModelConfig):
+    """Attach the npz clouds to a ``ShapeDataset`` when ``config`` is a point-cloud model;
+    a box dataset is returned unchanged."""
+    if not is_pointcloud_config(config.extra):
+        return dataset
+    return pointcloud_dataset(dataset, root, category, PCSettings.from_extra(config.extra)
+                              .num_points)
+
+
+def write_decoded_shape(shape: Shape, path: str | os.PathLike) -> Path:
+    """Write a decoded shape's StructureNet JSON at ``path``: with ``geo`` per node when its
+    parts carry clouds (point-cloud model), else the plain box JSON."""
+    from partgraph.io.atomic import write_text_atomic
+    from partgraph.io.structurenet import write_shape_json
+
+    if shape.root.points is None:
+        return write_shape_json(path, shape)
+    return write_text_atomic(path, write_points_json(shape))
