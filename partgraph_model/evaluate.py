@@ -1,0 +1,232 @@
+"""The evaluation protocol behind ``partgraph eval``: a trained model over a dataset split.
+
+* Reconstruction (section 6.1 of the paper): every shape of the split is encoded, its
+  code's mean decoded, and the pair scored by
+  :func:`partgraph_model.metrics.reconstruction.reconstruction_errors` (E_P, E_H, E_R,
+  E_rc, E_gc, averaged over shapes).
+* Generation (``generate`` > 0): that many codes z ~ N(0, I) (seeded) are decoded and
+  compared with the split's shapes by
+  :func:`partgraph_model.metrics.generation.generation_metrics` on point samples of the
+  leaf boxes (quality, coverage, MMD-CD, COV, 1-NNA).
+
+Every protocol parameter goes into the result next to the numbers, and the result is
+printed as a table and written to ``metrics.json`` (atomically, sorted keys).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from partgraph.hierarchy import Shape
+from partgraph.io.atomic import write_text_atomic
+from partgraph_model.metrics.generation import (
+    GenerationProtocol,
+    generation_metrics,
+    num_pairs,
+)
+from partgraph_model.metrics.reconstruction import (
+    ReconstructionErrors,
+    ReconstructionProtocol,
+    reconstruction_errors,
+    summarize,
+)
+from partgraph_model.metrics.sampling import sample_shapes
+from partgraph_model.model import StructureNetVAE
+
+PAPER_BOX_AE_CHAIR = {"E_P": 0.062, "E_H": 0.200, "E_R": 0.246, "E_rc": 0.018, "E_gc": 0.023}
+"""StructureNet's box autoencoder on PartNet chairs (paper, table 1), for orientation only:
+other data, other protocol details."""
+
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done increment, stage total): drives a progress bar."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """What an evaluation run does; saved with the numbers."""
+
+    split: str = "test"
+    generate: int = 0
+    points: int = 2048
+    seed: int = 0
+    batch_size: int = 32
+    device: str = "cpu"
+    backend: str = "auto"
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    return None
+
+
+@torch.no_grad()
+def reconstruct(
+    model: StructureNetVAE,
+    shapes: Sequence[Shape],
+    batch_size: int = 32,
+    progress: Progress = _noop,
+) -> list[Shape]:
+    """Decode the mean code of every shape; the reconstruction keeps the shape's name."""
+    model.eval()
+    out: list[Shape] = []
+    for start in range(0, len(shapes), batch_size):
+        chunk = list(shapes[start : start + batch_size])
+        mu, _ = model.encode(chunk)
+        out.extend(model.decode(mu, [s.name for s in chunk]))
+        progress("reconstruct", len(chunk), len(shapes))
+    return out
+
+
+@torch.no_grad()
+def generate(
+    model: StructureNetVAE, count: int, seed: int = 0, batch_size: int = 32,
+    progress: Progress = _noop,
+) -> list[Shape]:  # fmt: skip
+    """Decode ``count`` codes z ~ N(0, I) drawn from a CPU generator seeded with ``seed``
+    (the same codes on any device)."""
+    model.eval()
+    gen = torch.Generator().manual_seed(seed)
+    z = torch.randn(count, model.config.latent, generator=gen)
+    out: list[Shape] = []
+    for start in range(0, count, batch_size):
+        names = [f"generated_{k:05d}" for k in range(start, min(count, start + batch_size))]
+        out.extend(model.decode(z[start : start + batch_size], names))
+        progress("generate", len(names), count)
+    return out
+
+
+def evaluate_reconstruction(
+    model: StructureNetVAE,
+    shapes: Sequence[Shape],
+    batch_size: int = 32,
+    progress: Progress = _noop,
+) -> tuple[dict, list[ReconstructionErrors]]:
+    """Summary (:func:`~partgraph_model.metrics.reconstruction.summarize`) and per-shape
+    errors of the model's reconstructions of ``shapes``."""
+    recons = reconstruct(model, shapes, batch_size, progress)
+    errors = []
+    for inp, rec in zip(shapes, recons, strict=True):
+        errors.append(reconstruction_errors(inp, rec))
+        progress("score", 1, len(shapes))
+    return summarize(errors), errors
+
+
+def evaluate_generation(
+    model: StructureNetVAE,
+    reference: Sequence[Shape],
+    settings: EvalSettings,
+    progress: Progress = _noop,
+) -> dict:
+    """Generation metrics of ``settings.generate`` samples against ``reference``."""
+    generated = generate(model, settings.generate, settings.seed, settings.batch_size, progress)
+    gen_pts = sample_shapes(generated, settings.points, settings.seed)
+    ref_pts = sample_shapes(list(reference), settings.points, settings.seed)
+    total = num_pairs(len(gen_pts), len(ref_pts))
+    values = generation_metrics(
+        gen_pts,
+        ref_pts,
+        device=settings.device,
+        backend=settings.backend,
+        progress=lambda n: progress("chamfer pairs", n, total),
+    )
+    protocol = GenerationProtocol(
+        num_generated=len(gen_pts),
+        num_reference=len(ref_pts),
+        points_per_shape=settings.points,
+        sample_seed=settings.seed,
+    )
+    parts = [len(s.leaves()) for s in generated]
+    return {
+        "metrics": values,
+        "protocol": protocol.to_dict(),
+        "latent_seed": settings.seed,
+        "generated_leaf_parts_mean": float(np.mean(parts)),
+    }
+
+
+def evaluate(
+    model: StructureNetVAE,
+    shapes: Sequence[Shape],
+    settings: EvalSettings,
+    run: str = "",
+    dataset: str = "",
+    progress: Progress = _noop,
+) -> dict:
+    """The full result written to ``metrics.json`` (module docstring)."""
+    if not shapes:
+        raise ValueError(f"split {settings.split!r} of {dataset or 'the dataset'} has no shapes")
+    summary, errors = evaluate_reconstruction(model, shapes, settings.batch_size, progress)
+    result = {
+        "run": run,
+        "dataset": dataset,
+        "settings": asdict(settings),
+        "model": {
+            "variational": model.config.variational,
+            "feature": model.config.feature,
+            "latent": model.config.latent,
+            "category": model.config.category,
+        },
+        "reconstruction": {
+            "metrics": summary,
+            "protocol": ReconstructionProtocol().to_dict(),
+            "paper_box_ae_chair": PAPER_BOX_AE_CHAIR,
+            "per_shape": [e.to_dict() for e in errors],
+        },
+    }
+    if settings.generate > 0:
+        result["generation"] = evaluate_generation(model, shapes, settings, progress)
+    return result
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.4f}"
+    return str(value)
+
+
+def format_table(result: dict) -> str:
+    """A plain-text table of the numbers with the protocol below them."""
+    lines = []
+    rec = result["reconstruction"]
+    m = rec["metrics"]
+    lines.append(f"reconstruction ({m['shapes']} shapes, split {result['settings']['split']})")
+    lines.append(f"  {'metric':8s} {'value':>8s} {'paper (box AE, PartNet chairs)':>32s}")
+    for key in ("E_P", "E_H", "E_R", "E_rc", "E_gc"):
+        lines.append(f"  {key:8s} {_fmt(m[key]):>8s} {_fmt(PAPER_BOX_AE_CHAIR[key]):>32s}")
+    for key, text in rec["protocol"].items():
+        if text:
+            lines.append(f"  protocol.{key}: {text}")
+    gen = result.get("generation")
+    if gen:
+        p = gen["protocol"]
+        lines.append("")
+        lines.append(
+            f"generation ({p['num_generated']} generated vs {p['num_reference']} reference,"
+            f" {p['points_per_shape']} points a shape)"
+        )
+        descriptions = {
+            "quality": "lower is better",
+            "coverage": "lower is better",
+            "mmd_cd": "lower is better",
+            "cov_cd": "higher is better",
+            "nna_cd": "0.5 is ideal",
+        }
+        for key, note in descriptions.items():
+            lines.append(f"  {key:8s} {_fmt(gen['metrics'][key]):>8s}   {note}")
+        for key, value in p.items():
+            lines.append(f"  protocol.{key}: {value}")
+    return "\n".join(lines)
+
+
+def write_metrics(path: str | os.PathLike, result: dict) -> Path:
+    """``metrics.json``: the result with sorted keys, written atomically."""
+    return write_text_atomic(path, json.dumps(result, indent=2, sort_keys=True) + "\n")
