@@ -87,7 +87,7 @@ class FitSettings:
     icp_iterations: int = 6
     error_points: int = 192
     quantile: float = 1.0
-    candidates: int = 3
+    candidates: int = 5
     extent_tolerance: float = 0.15
     min_rotation: float = np.radians(5.0)
 
@@ -391,6 +391,18 @@ def refine(
     return matrix, translation
 
 
+def _distinct(
+    pool: list[tuple[np.ndarray, np.ndarray]], scale: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The transforms of ``pool`` without near-duplicates (both frame kinds often
+    give the same candidate), first occurrence kept."""
+    if len(pool) < 2:
+        return pool
+    keys = np.array([np.concatenate([m.ravel(), t / scale]) for m, t in pool])
+    _, first = np.unique(np.round(keys, 5), axis=0, return_index=True)
+    return [pool[i] for i in np.sort(first)]
+
+
 def _candidates_for(
     kind: str, a: PartGeometry, b: PartGeometry, settings: FitSettings
 ) -> list[tuple[np.ndarray, np.ndarray, float]]:
@@ -417,11 +429,12 @@ def _candidates_for(
                 (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
             )
             pool.insert(0, bisector)
+    pool = _distinct(pool, max(a.radius, b.radius))
     keep = settings.candidates
-    if len(pool) > 2 * keep:
-        # Coarse one-sided pass on a few points, then the full score on the best.
-        coarse = quick_scores(a, b, pool, max(settings.score_points // 4, 4), two_sided=False)
-        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 2 * keep]
+    if len(pool) > 3 * keep:
+        # Coarse pass on a few points, then the full score on the best.
+        coarse = quick_scores(a, b, pool, max(settings.score_points // 2, 4))
+        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 3 * keep]
         pool = [pool[i] for i in sorted(best)]
     scores = quick_scores(a, b, pool, settings.score_points)
     order = sorted(range(len(pool)), key=lambda i: (scores[i], i))
