@@ -107,6 +107,14 @@ class PartGeometry:
         )
         return np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
 
+    @cached_property
+    def dense_samples(self) -> np.ndarray:
+        """(4 S, 3) more surface samples (another seed), for errors near a threshold."""
+        from partgraph.geometry.sampling import sample_surface
+
+        points = sample_surface(self.mesh, count=4 * self._sample_count, seed=self._seed + 1)
+        return np.asarray(points, dtype=np.float64)
+
     @property
     def samples(self) -> np.ndarray:
         return self._sampled[0]

@@ -262,19 +262,23 @@ def fitting_error(
     points: int = 192,
     quantile: float = 1.0,
     stop_above: float = np.inf,
+    dense: bool = False,
 ) -> float:
     """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
 
     The larger of: the ``quantile`` of exact distances from a's samples, mapped, to
     b's surface; and the same from b's samples, mapped back, to a's surface. When
     the first direction already exceeds ``stop_above`` it is returned alone.
+    ``dense`` uses each part's dense samples (all of them) instead.
     """
-    forward = b.surface_distance_to(apply_transform(matrix, translation, a.samples[:points]))
+    pts_a = a.dense_samples if dense else a.samples[:points]
+    pts_b = b.dense_samples if dense else b.samples[:points]
+    forward = b.surface_distance_to(apply_transform(matrix, translation, pts_a))
     error = float(np.quantile(forward, quantile))
     if error > stop_above:
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
-    backward = a.surface_distance_to(apply_transform(inv_m, inv_t, b.samples[:points]))
+    backward = a.surface_distance_to(apply_transform(inv_m, inv_t, pts_b))
     return max(error, float(np.quantile(backward, quantile)))
 
 
@@ -449,9 +453,10 @@ def fit_symmetry(
     settings: FitSettings | None = None,
 ) -> SymmetryFit | None:
     """Best transform of type ``kind`` mapping part a onto part b, or None when no
-    candidate exists (e.g. no axis pairing fits). ``threshold`` (shape units) only
-    steers effort: refinement stops at the first fit well below it, and candidates
-    whose cheap score is far above it skip the exact error."""
+    candidate exists (e.g. no axis pairing fits). ``threshold`` (shape units) steers
+    effort: refinement stops at the first fit well below it, candidates whose cheap
+    score is far above it skip the exact error, and a best error between half the
+    threshold and the threshold is re-measured on the dense samples."""
     if kind not in SYMMETRY_TYPES:
         raise ValueError(f"{kind!r} is not a symmetry type; expected one of {SYMMETRY_TYPES}")
     settings = settings or FitSettings()
@@ -476,6 +481,13 @@ def fit_symmetry(
             best = SymmetryFit(kind, matrix, translation, params, error)
         if error < 0.25 * threshold:
             break
+    if best is not None and 0.5 * threshold <= best.error < threshold:
+        # Near the threshold a sampled maximum is seed-dependent; decide on 4x more
+        # points (a larger sample can only raise the maximum).
+        error = fitting_error(
+            a, b, best.matrix, best.translation, quantile=settings.quantile, dense=True
+        )
+        best = SymmetryFit(kind, best.matrix, best.translation, best.params, max(error, best.error))
     return best
 
 
