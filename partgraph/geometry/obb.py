@@ -54,12 +54,16 @@ REDUCED_HULL_SIZE = 160
 
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
-_STARTS = 3  # face-flush candidates refined by the local search
+_STARTS = 2  # face-flush candidates refined by the local search
 _GRID_SIZE = 600  # global rotation grid evaluated for extra starts
-_GRID_STARTS = 3
+_GRID_STARTS = 2
+_RIDGE_ROUNDS = 2
+_FINE_STARTS = 2  # coarse results refined by the fine pattern search
+_SKEW_LEVEL = 6  # first level of the skewed-frame pass
+_GRID_SEPARATION = 0.3  # radians between grid starts
 _STEP0 = 0.1  # first pattern-search step, radians; level k uses _STEP0 / 2**k
 _COARSE_LEVEL = 3  # coarse search stops below 0.1 / 8 rad; the fine search starts there
-_FINE_LEVEL = 13  # fine search stops below 0.1 / 2**13 ~ 1.2e-5 rad
+_FINE_LEVEL = 12  # fine search stops below 0.1 / 2**12 ~ 2.4e-5 rad
 
 
 # ---------------------------------------------------------------------------
@@ -147,18 +151,17 @@ def _hull(x: np.ndarray, scale: float) -> ConvexHull | None:
     """3-D hull of centred points, or None when they are flat or collinear."""
     if len(x) < 4:
         return None
-    # The smallest principal spread decides flatness; qhull alone may succeed on
-    # points flat to rounding error and return a sliver hull.
-    spread = np.linalg.svd(x[:: max(1, len(x) // 20000)], compute_uv=False)
-    if len(spread) < 3 or spread[2] <= _FLAT_RATIO * spread[0]:
-        # Subsampled test can miss a lone off-plane vertex; confirm on all points.
+    try:
+        hull = ConvexHull(x)
+    except QhullError:  # flat or collinear to qhull's precision
+        return None
+    # qhull can also succeed on points flat to rounding error and return a sliver;
+    # such a hull is thinner than _FLAT_RATIO of the scale everywhere.
+    if hull.volume <= _FLAT_RATIO * scale**3:
         normal = np.linalg.svd(x, full_matrices=False)[2][-1]
         if np.ptp(x @ normal) <= _FLAT_RATIO * scale:
             return None
-    try:
-        return ConvexHull(x)
-    except QhullError:
-        return None
+    return hull
 
 
 def _low_rank_frame(x: np.ndarray, scale: float) -> np.ndarray:
@@ -213,7 +216,8 @@ def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> B
         big = np.argmax(np.round(np.abs(axis), 12))
         axes.append(axis if axis[big] > 0 else -axis)
     frame = np.stack([axes[0], axes[1], np.cross(axes[0], axes[1])], axis=1)
-    return Box(center, size, frame)
+    # "+ 0.0" turns negative zeros into zeros, so written files are byte-stable.
+    return Box(center + 0.0, size + 0.0, frame + 0.0)
 
 
 def _orthonormalize(rotation: np.ndarray) -> np.ndarray:
@@ -270,13 +274,20 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
         search = _HullData(reduced_hull.points, reduced_hull)
     else:
         search = full
-    starts = _flush_candidates(search)
+    starts, flush_volumes = _flush_candidates(search)
+    # No box is smaller than the hull: a flush box of the hull's volume (the part
+    # is a box, common for furniture) is optimal, nothing to search.
+    if search is full and flush_volumes and flush_volumes[0] <= hull.volume * (1 + 1e-9):
+        return starts[0]
     starts.append(_pca_frame(search.points))
     starts.extend(_grid_candidates(search.points))
     # Coarse descent from every start, fine descent from the best only.
     rotations, volumes = _pattern_search_many(
         search.points, np.stack(starts), 0, stop=_COARSE_LEVEL - 1
     )
+    # Coarse volumes rank basins only roughly: refine the best few together.
+    top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
+    rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
     best = _descend(search, rotations[int(np.argmin(volumes))])
     if search is not full:
         best = _descend(full, best)
@@ -284,15 +295,91 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
 
 
 def _descend(data: _HullData, rotation: np.ndarray) -> np.ndarray:
-    """Fine pattern search, exact axis re-fits, then a skewed-frame pattern pass."""
-    rotation, volume = _pattern_search(data.points, rotation, _COARSE_LEVEL)
+    """From a fine pattern-search result: exact axis re-fits; then, for a box with no face
+    flush to a hull face, a search along the edge-flush families (below) and a
+    skewed-frame pattern pass, both of which follow ridges the box-aligned
+    pattern stalls on."""
     rotation, volume = _axis_refit(data, rotation)
-    # A pass in a skewed pattern frame escapes ridges the box-aligned pattern
-    # stalls on; re-fit again only if it moved.
-    skewed, skewed_volume = _pattern_search(data.points, rotation, _COARSE_LEVEL, skew=_SKEW)
-    if skewed_volume < volume * (1 - 1e-9):
-        rotation, volume = _axis_refit(data, skewed)
+    for _ in range(_RIDGE_ROUNDS):
+        families = _flush_edges(data, rotation)
+        if families is None:  # a face is flush with a hull face: the axis re-fit is exact
+            break
+        start = volume
+        rotation, volume = _edge_family_search(data.points, rotation, volume, families)
+        rotation, volume = _pattern_search(data.points, rotation, _FINE_LEVEL - 4)
+        skewed, skewed_volume = _pattern_search(data.points, rotation, _SKEW_LEVEL, skew=_SKEW)
+        if skewed_volume < volume:
+            rotation, volume = skewed, skewed_volume
+        if volume >= start * (1 - 1e-9):
+            break
     return rotation
+
+
+def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | None:
+    """Per box axis, unit directions (k, 3) of hull edges lying in one of the two
+    box faces normal to it; None when some face holds two non-parallel edges
+    (it is flush with a hull face)."""
+    local = data.points @ rotation
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    tol = 1e-9 * float((hi - lo).max())
+    out = []
+    for a in range(3):
+        dirs = []
+        for side in (lo[a], hi[a]):
+            on = np.abs(local[:, a] - side) <= tol
+            inside = on[data.edges[:, 0]] & on[data.edges[:, 1]]
+            vec = data.points[data.edges[inside, 1]] - data.points[data.edges[inside, 0]]
+            if len(vec) == 0:
+                continue
+            vec = vec / np.linalg.norm(vec, axis=1)[:, None]
+            if np.any(np.linalg.norm(np.cross(vec, vec[0]), axis=1) > 1e-6):
+                return None
+            dirs.append(vec[0])
+        out.append(np.array(dirs).reshape(-1, 3))
+    return out
+
+
+def _edge_family_search(
+    points: np.ndarray, rotation: np.ndarray, volume: float, families: list[np.ndarray]
+) -> tuple[np.ndarray, float]:
+    """O'Rourke's characterisation: a minimal box has two adjacent faces each
+    containing a hull edge. For every pair of box axes (a, b) and hull edges e_a,
+    e_b lying in their faces, walk the one-parameter family of frames with
+    n_a perpendicular to e_a, n_b = n_a x e_b (so e_b stays in face b), by a
+    batched, shrinking 1-D grid around the current frame."""
+    bases = []
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        for ea in families[a]:
+            for eb in families[b]:
+                p = rotation[:, a] - ea * (ea @ rotation[:, a])
+                if np.linalg.norm(p) < 1e-9:
+                    continue
+                p /= np.linalg.norm(p)
+                bases.append((p, np.cross(ea, p), eb))
+    if not bases:
+        return rotation, volume
+    p, q, eb = (np.array(t) for t in zip(*bases, strict=True))
+    center = np.zeros(len(bases))
+    width = 0.2
+    grid = np.linspace(-1.0, 1.0, 33)
+    best_rot, best_vol = rotation, volume
+    for _ in range(5):
+        theta = center[:, None] + width * grid  # (B, G)
+        na = np.cos(theta)[..., None] * p[:, None] + np.sin(theta)[..., None] * q[:, None]
+        nb = np.cross(na, eb[:, None])
+        norm = np.linalg.norm(nb, axis=-1, keepdims=True)
+        nb = nb / np.where(norm > 1e-12, norm, 1.0)
+        frames = np.stack([na, nb, np.cross(na, nb)], axis=-1)  # (B, G, 3, 3)
+        vols = _volumes(points, frames.reshape(-1, 3, 3)).reshape(theta.shape)
+        vols[(norm[..., 0] <= 1e-12)] = np.inf
+        pick = np.argmin(vols, axis=1)
+        center = theta[np.arange(len(theta)), pick]
+        k = int(np.argmin(vols[np.arange(len(theta)), pick]))
+        if vols[k, pick[k]] < best_vol:
+            best_vol = float(vols[k, pick[k]])
+            best_rot = frames[k, pick[k]]
+        width /= 8
+    return _orthonormalize(best_rot), best_vol
 
 
 def _rotation_grid(count: int) -> np.ndarray:
@@ -327,7 +414,19 @@ def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
     """The best ``_GRID_STARTS`` frames of a fixed global grid of rotations: starts
     in basins that no face-flush box lies in (the regular tetrahedron's cube)."""
     vols = _volumes(points, _GRID)
-    return [_GRID[i] for i in np.argsort(vols, kind="stable")[:_GRID_STARTS]]
+    # Greedy non-maximum suppression: starts at least _GRID_SEPARATION apart up to
+    # the box symmetries (an axis permutation or flip gives the same box), so they
+    # fall into different basins.
+    chosen: list[np.ndarray] = []
+    cos_sep = np.cos(_GRID_SEPARATION)
+    for i in np.argsort(vols, kind="stable")[: 20 * _GRID_STARTS]:
+        r = _GRID[i]
+        # Same box iff every axis of r is parallel to some axis of c.
+        if all(np.abs(c.T @ r).max(axis=0).min() < cos_sep for c in chosen):
+            chosen.append(r)
+            if len(chosen) == _GRID_STARTS:
+                break
+    return chosen
 
 
 def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
@@ -338,9 +437,9 @@ def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     return np.prod(extent, axis=1)
 
 
-def _flush_candidates(data: _HullData) -> list[np.ndarray]:
-    """The best ``_STARTS`` frames with a face flush to a hull face and the exact
-    minimum-area rectangle in the face plane."""
+def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
+    """The best ``_STARTS`` frames (and their volumes) with a face flush to a hull
+    face and the exact minimum-area rectangle in the face plane."""
     normals = data.normals
     # One axis per parallel family of faces (n and -n give the same boxes).
     flip = np.where(normals[np.arange(len(normals)), np.argmax(np.abs(normals), axis=1)] < 0)
@@ -356,7 +455,7 @@ def _flush_candidates(data: _HullData) -> list[np.ndarray]:
             break
         if all(abs(volumes[i] - volumes[j]) > 1e-9 * volumes[j] for j in chosen):
             chosen.append(int(i))
-    return [rotations[i] for i in chosen]
+    return [rotations[i] for i in chosen], [float(volumes[i]) for i in chosen]
 
 
 def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -464,28 +563,36 @@ def _pattern_search_many(
     rotations = np.array(rotations, dtype=np.float64)
     volumes = _volumes(points, rotations)
     levels = np.full(len(rotations), level)
+    floor = level  # a successful move doubles the step, up to the starting one
+    count = len(rotations)
     for _ in range(400):
-        active = np.nonzero(levels <= stop)[0]
+        active = np.flatnonzero(levels <= stop)
         if len(active) == 0:
             break
-        trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
-        vols = _volumes(points, trial.reshape(-1, 3, 3)).reshape(len(active), -1)
+        if len(active) < count:
+            trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
+        else:
+            trial = rotations[:, None] @ table[levels]
+        flat = points @ trial.transpose(2, 0, 1, 3).reshape(3, -1)
+        vols = np.prod((flat.max(axis=0) - flat.min(axis=0)).reshape(len(active), -1, 3), axis=2)
         best = np.argmin(vols, axis=1)
         best_vol = vols[np.arange(len(active)), best]
         moved = best_vol < volumes[active] * (1 - 1e-12)
-        go = active[moved]
-        rotations[go] = trial[np.nonzero(moved)[0], best[moved]]
-        volumes[go] = best_vol[moved]
-        levels[active[~moved]] += 1
-    for i in range(len(rotations)):
-        rotations[i] = _orthonormalize(rotations[i])
-    return rotations, volumes
+        if moved.any():
+            go = active[moved]
+            rotations[go] = trial[moved, best[moved]]
+            volumes[go] = best_vol[moved]
+        levels[active] += np.where(moved, -1, 1)
+        np.maximum(levels, floor, out=levels)
+    # Products of many small rotations drift from orthogonality by rounding only.
+    u, _, vt = np.linalg.svd(rotations)
+    return u @ vt, volumes
 
 
 def _step_table() -> np.ndarray:
-    """(_FINE_LEVEL + 1, 26, 3, 3): rotations by _STEP0 / 2**level about each
+    """(20, 26, 3, 3): rotations by _STEP0 / 2**level about each
     pattern direction."""
-    steps = _STEP0 / 2.0 ** np.arange(_FINE_LEVEL + 1)
+    steps = _STEP0 / 2.0 ** np.arange(20)
     kx = _DIR_CROSS
     sin = np.sin(steps)[:, None, None, None]
     cos = np.cos(steps)[:, None, None, None]
