@@ -31,3 +31,8 @@ cli.add_command(detect_relations_command)
 from cli.pointcloud import pretrain_parts_command  # noqa: E402
 
 cli.add_command(pretrain_parts_command)
+from cli.train import reconstruct_command, sample_command, train_command  # noqa: E402
+
+cli.add_command(train_command)
+cli.add_command(sample_command)
+cli.add_command(reconstruct_command)
