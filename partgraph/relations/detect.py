@@ -27,7 +27,7 @@ import numpy as np
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance, adjacency_threshold
 from partgraph.relations.features import PartGeometry, prepare_part
-from partgraph.relations.symmetry import SYMMETRY_TYPES, FitSettings, fit_symmetry
+from partgraph.relations.symmetry import FitSettings, fit_symmetry
 
 
 class RelationError(ValueError):
@@ -97,7 +97,7 @@ def pair_relations(
     threshold = symmetry_threshold(a, b, config.sym_ratio)
     if not could_be_symmetric(a, b, threshold):
         return found
-    for kind in SYMMETRY_TYPES:
+    for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first
         if kind not in config.types:
             continue
         fit = fit_symmetry(kind, a, b, threshold, config.fit)

@@ -109,11 +109,17 @@ class PartGeometry:
 
     @cached_property
     def dense_samples(self) -> np.ndarray:
-        """(4 S, 3) more surface samples (another seed), for errors near a threshold."""
+        """(D, 3) points for errors near a threshold: 4 S more surface samples (another
+        seed) plus up to 4 S of the mesh vertices, where a near-miss's largest
+        misfit usually is (corners). Vertices are taken in sorted order, so the
+        set does not depend on the vertex order."""
         from partgraph.geometry.sampling import sample_surface
 
-        points = sample_surface(self.mesh, count=4 * self._sample_count, seed=self._seed + 1)
-        return np.asarray(points, dtype=np.float64)
+        count = 4 * self._sample_count
+        points = sample_surface(self.mesh, count=count, seed=self._seed + 1)
+        corners = np.unique(self.mesh.vertices, axis=0)
+        corners = corners[:: max(1, -(-len(corners) // count))]
+        return np.concatenate([np.asarray(points, dtype=np.float64), corners])
 
     @property
     def samples(self) -> np.ndarray:

@@ -32,6 +32,7 @@ all points dilutes.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,7 +86,7 @@ class FitSettings:
     score_points: int = 32
     icp_points: int = 64
     icp_iterations: int = 6
-    error_points: int = 192
+    error_points: int = 128
     quantile: float = 1.0
     candidates: int = 5
     extent_tolerance: float = 0.15
@@ -409,40 +410,44 @@ def _distinct(
 
 def _candidates_for(
     kind: str, a: PartGeometry, b: PartGeometry, settings: FitSettings
-) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """Starting transforms of one type with their quick scores, best first (at most
-    ``settings.candidates``)."""
+) -> Iterator[tuple[np.ndarray, np.ndarray, float]]:
+    """Starting transforms of one type with their quick scores, most promising
+    first (at most ``settings.candidates`` from the frames). Lazy: a caller that
+    stops at the first good fit never pays for the frame candidates."""
     if kind == "TRANS_SYM":
-        pool = [(np.eye(3), b.centroid - a.centroid)]
+        translation = b.centroid - a.centroid
+        yield np.eye(3), translation, float(
+            quick_scores(a, b, [(np.eye(3), translation)], settings.score_points)[0]
+        )
+        return
+    offset = b.centroid - a.centroid
+    if kind == "REF_SYM" and np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
+        # The bisector of the centroids: exact for an exact mirror pair.
+        matrix, translation = reflection_transform(
+            (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
+        )
+        score = quick_scores(a, b, [(matrix, translation)], settings.score_points)[0]
+        yield matrix, translation, float(score)
+    matrices, translations = frame_candidates(a, b, settings.extent_tolerance)
+    det = np.linalg.det(matrices)
+    if kind == "REF_SYM":
+        keep = det < 0
     else:
-        matrices, translations = frame_candidates(a, b, settings.extent_tolerance)
-        det = np.linalg.det(matrices)
-        if kind == "REF_SYM":
-            keep = det < 0
-        else:
-            cos = (np.trace(matrices, axis1=1, axis2=2) - 1.0) / 2.0
-            keep = (det > 0) & (cos <= np.cos(settings.min_rotation))
-        # Frame-to-frame candidates can be screw motions or glide reflections; only
-        # their nearest transform of the requested type is a candidate.
-        matrices, translations = _project_many(kind, matrices[keep], translations[keep])
-        pool = list(zip(matrices, translations, strict=True))
-        offset = b.centroid - a.centroid
-        if kind == "REF_SYM" and np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
-            # The bisector of the centroids: exact for an exact mirror pair.
-            bisector = reflection_transform(
-                (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
-            )
-            pool.insert(0, bisector)
-    pool = _distinct(pool, max(a.radius, b.radius))
-    keep = settings.candidates
-    if len(pool) > 3 * keep:
+        cos = (np.trace(matrices, axis1=1, axis2=2) - 1.0) / 2.0
+        keep = (det > 0) & (cos <= np.cos(settings.min_rotation))
+    # Frame-to-frame candidates can be screw motions or glide reflections; only
+    # their nearest transform of the requested type is a candidate.
+    matrices, translations = _project_many(kind, matrices[keep], translations[keep])
+    pool = _distinct(list(zip(matrices, translations, strict=True)), max(a.radius, b.radius))
+    count = settings.candidates
+    if len(pool) > 3 * count:
         # Coarse pass on a few points, then the full score on the best.
-        coarse = quick_scores(a, b, pool, max(settings.score_points // 2, 4))
-        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 3 * keep]
+        coarse = quick_scores(a, b, pool, max(settings.score_points // 4, 4))
+        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 3 * count]
         pool = [pool[i] for i in sorted(best)]
     scores = quick_scores(a, b, pool, settings.score_points)
-    order = sorted(range(len(pool)), key=lambda i: (scores[i], i))
-    return [(*pool[i], float(scores[i])) for i in order[:keep]]
+    for i in sorted(range(len(pool)), key=lambda i: (scores[i], i))[:count]:
+        yield pool[i][0], pool[i][1], float(scores[i])
 
 
 def fit_symmetry(
