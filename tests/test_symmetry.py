@@ -189,3 +189,26 @@ def test_config_rejects_bad_values():
         RelationConfig(types=("ADJ", "MIRROR"))
     with pytest.raises(ValueError, match="labels"):
         detect_sibling_relations([_bracket()], ["a", "b"])
+
+
+@pytest.mark.parametrize("kind", ["ROT_SYM", "REF_SYM", "TRANS_SYM"])
+def test_refinement_recovers_from_a_rough_start(kind):
+    from partgraph.relations.symmetry import FitSettings, fitting_error, refine
+
+    a_mesh = _moved(_bracket(), np.eye(3), np.array([0.4, 0.05, 0.0]))
+    if kind == "ROT_SYM":
+        truth = rotation_transform(np.array([0.0, 0, 0.1]), np.array([0, 1.0, 0]), np.radians(72))
+    elif kind == "REF_SYM":
+        truth = reflection_transform(np.zeros(3), np.array([1.0, 0, 0]))
+    else:
+        truth = (np.eye(3), np.array([0.3, 0.0, 0.2]))
+    a, b = prepare_part(a_mesh), prepare_part(_moved(a_mesh, *truth))
+    threshold = 0.05 * a.radius
+    # Start 3 degrees and 7% of the radius off the true transform.
+    tilt = axis_angle_rotation(np.array([0.6, 0.0, 0.8]), np.radians(3))
+    start_m = (tilt if kind != "TRANS_SYM" else np.eye(3)) @ truth[0]
+    start_t = truth[1] + 0.05 * a.radius * np.array([1.0, -1.0, 0.5])
+    assert fitting_error(a, b, start_m, start_t) > threshold
+    matrix, translation = refine(kind, a, b, start_m, start_t, FitSettings(icp_iterations=20))
+    assert fitting_error(a, b, matrix, translation) < 0.1 * threshold
+    assert np.allclose(matrix, truth[0], atol=1e-3)

@@ -57,7 +57,6 @@ def _signed_permutations() -> tuple[np.ndarray, np.ndarray]:
 
 
 _SIGNED_MATRICES, _SIGNED_PERMS = _signed_permutations()
-_SIGNED_DETS = np.linalg.det(_SIGNED_MATRICES)
 
 
 @dataclass(frozen=True)
