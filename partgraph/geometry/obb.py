@@ -321,7 +321,7 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
     (it is flush with a hull face)."""
     local = data.points @ rotation
     lo, hi = local.min(axis=0), local.max(axis=0)
-    tol = 1e-9 * float((hi - lo).max())
+    tol = 1e-4 * float((hi - lo).max())  # nearly flush: the search stops at ~1e-5 rad
     out = []
     for a in range(3):
         dirs = []
