@@ -168,7 +168,7 @@ def test_cli_unreadable_file(tmp_path, content, message):
     result = CliRunner().invoke(cli, ["detect-relations", str(path)])
     assert result.exit_code != 0
     assert message in result.output and "Traceback" not in result.output
-    assert not isinstance(result.exception, Exception) or isinstance(result.exception, SystemExit)
+    assert isinstance(result.exception, SystemExit)  # a clean exit, not a crash
 
 
 def test_cli_single_part_and_bad_ratio(tmp_path):
@@ -178,3 +178,9 @@ def test_cli_single_part_and_bad_ratio(tmp_path):
     args = ["detect-relations", str(_table(tmp_path)), "--adj-ratio", "-1"]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code != 0 and "adj_ratio" in result.output
+
+
+def test_cli_broken_partnet_folder(tmp_path):
+    result = CliRunner().invoke(cli, ["detect-relations", str(tmp_path)])
+    assert result.exit_code != 0
+    assert "result_after_merging.json" in result.output and "Traceback" not in result.output
