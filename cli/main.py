@@ -36,3 +36,7 @@ from cli.train import reconstruct_command, sample_command, train_command  # noqa
 cli.add_command(train_command)
 cli.add_command(sample_command)
 cli.add_command(reconstruct_command)
+from cli.eval import eval_command, interpolate_command  # noqa: E402
+
+cli.add_command(eval_command)
+cli.add_command(interpolate_command)

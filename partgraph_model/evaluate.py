@@ -41,6 +41,8 @@ from partgraph_model.metrics.reconstruction import (
 from partgraph_model.metrics.sampling import sample_shapes
 from partgraph_model.model import StructureNetVAE
 
+METRICS_FILE = "metrics.json"
+
 PAPER_BOX_AE_CHAIR = {"E_P": 0.062, "E_H": 0.200, "E_R": 0.246, "E_rc": 0.018, "E_gc": 0.023}
 """StructureNet's box autoencoder on PartNet chairs (paper, table 1), for orientation only:
 other data, other protocol details."""
@@ -60,6 +62,7 @@ class EvalSettings:
     batch_size: int = 32
     device: str = "cpu"
     backend: str = "auto"
+    limit: int | None = None
 
 
 def _noop(stage: str, done: int, total: int) -> None:
@@ -198,10 +201,19 @@ def format_table(result: dict) -> str:
     lines = []
     rec = result["reconstruction"]
     m = rec["metrics"]
+    kind = "VAE" if result["model"]["variational"] else "autoencoder"
+    lines.append(f"run {result['run'] or '-'} ({kind}, latent {result['model']['latent']})")
+    lines.append(f"dataset {result['dataset'] or '-'}")
+    lines.append("")
     lines.append(f"reconstruction ({m['shapes']} shapes, split {result['settings']['split']})")
     lines.append(f"  {'metric':8s} {'value':>8s} {'paper (box AE, PartNet chairs)':>32s}")
     for key in ("E_P", "E_H", "E_R", "E_rc", "E_gc"):
         lines.append(f"  {key:8s} {_fmt(m[key]):>8s} {_fmt(PAPER_BOX_AE_CHAIR[key]):>32s}")
+    lines.append(
+        f"  E_rc over {m['reconstructed_edges_scored']} reconstructed edges"
+        f" ({m['shapes_with_reconstructed_edges']} shapes), E_gc over"
+        f" {m['input_edges_scored']} matched input edges ({m['shapes_with_input_edges']} shapes)"
+    )
     for key, text in rec["protocol"].items():
         if text:
             lines.append(f"  protocol.{key}: {text}")
@@ -230,3 +242,54 @@ def format_table(result: dict) -> str:
 def write_metrics(path: str | os.PathLike, result: dict) -> Path:
     """``metrics.json``: the result with sorted keys, written atomically."""
     return write_text_atomic(path, json.dumps(result, indent=2, sort_keys=True) + "\n")
+
+
+class EvalError(ValueError):
+    """An evaluation cannot start (no dataset known for the run, empty split...)."""
+
+
+def resolve_dataset(run: str | os.PathLike, dataset: str | None) -> tuple[str, bool]:
+    """The dataset root and whether to use the clean subset lists: ``dataset`` when given,
+    else what the run was trained on (its config.json)."""
+    from partgraph_model.train import RunError, load_run_config
+
+    try:
+        cfg = load_run_config(run) if Path(run).is_dir() else None
+    except RunError:
+        cfg = None
+    if dataset is not None:
+        return str(dataset), cfg.clean_subset if cfg else True
+    if cfg is None:
+        raise EvalError(f"{run}: no config.json to find the training dataset; pass --dataset")
+    return cfg.dataset, cfg.clean_subset
+
+
+def evaluate_run(
+    run: str | os.PathLike,
+    settings: EvalSettings,
+    dataset: str | None = None,
+    clean: bool | None = None,
+    out: str | os.PathLike | None = None,
+    progress: Progress = _noop,
+) -> tuple[dict, Path]:
+    """Evaluate a trained run (folder or checkpoint) on a split of its dataset (or of
+    ``dataset``), write ``metrics.json`` (default: in the run folder) and return the result
+    and the path written."""
+    from partgraph_model.data import load_shapes
+    from partgraph_model.sample import load_run_model, run_checkpoint
+    from partgraph_model.train import resolve_device
+
+    root, clean_default = resolve_dataset(run, dataset)
+    clean = clean_default if clean is None else clean
+    device = resolve_device(settings.device)
+    model = load_run_model(run, device)
+    shapes = load_shapes(root, model.config.category, settings.split, model.semantics, clean)
+    if settings.limit is not None:
+        shapes = shapes[: settings.limit]
+    settings = EvalSettings(**{**asdict(settings), "device": str(device)})
+    result = evaluate(model, shapes, settings, str(run_checkpoint(run)), root, progress)
+    result["dataset_clean_subset"] = clean
+    if out is None:
+        folder = Path(run) if Path(run).is_dir() else Path(run).parent
+        out = folder / METRICS_FILE
+    return result, write_metrics(out, result)

@@ -298,6 +298,8 @@ class ReconstructionErrors:
     matched: int
     input_parts: int
     reconstructed_parts: int
+    rc_edges: int = 0
+    gc_edges: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -331,21 +333,27 @@ def reconstruction_errors(
 ) -> ReconstructionErrors:
     """All five errors of ``rec`` as a reconstruction of ``inp`` (module docstring)."""
     matching = top_down_matching(inp, rec, matcher)
+    rc_edges = reconstructed_edges(rec)
+    gc_edges = carried_input_edges(inp, rec, matching)
     return ReconstructionErrors(
         name=inp.name,
         e_p=geometry_error(inp, rec, matching),
         e_h=hierarchy_error(inp, rec, matching),
         e_r=relation_error(inp, rec, matching),
-        e_rc=consistency_error(rec, reconstructed_edges(rec)),
-        e_gc=consistency_error(rec, carried_input_edges(inp, rec, matching)),
+        e_rc=consistency_error(rec, rc_edges),
+        e_gc=consistency_error(rec, gc_edges),
         matched=len(matching),
         input_parts=len(inp.parts()),
         reconstructed_parts=len(rec.parts()),
+        rc_edges=len(rc_edges),
+        gc_edges=len(gc_edges),
     )
 
 
 def summarize(errors: Sequence[ReconstructionErrors]) -> dict[str, float | int | None]:
-    """Mean of every error over shapes (module docstring) and the shape counts."""
+    """Mean of every error over shapes (module docstring), the shape counts and the
+    number of edges E_rc / E_gc were measured on (E_gc: input edges with both endpoints
+    matched)."""
 
     def mean(values: list[float | None]) -> float | None:
         kept = [v for v in values if v is not None]
@@ -360,4 +368,6 @@ def summarize(errors: Sequence[ReconstructionErrors]) -> dict[str, float | int |
         "shapes": len(errors),
         "shapes_with_reconstructed_edges": sum(e.e_rc is not None for e in errors),
         "shapes_with_input_edges": sum(e.e_gc is not None for e in errors),
+        "reconstructed_edges_scored": sum(e.rc_edges for e in errors),
+        "input_edges_scored": sum(e.gc_edges for e in errors),
     }

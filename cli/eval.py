@@ -1,0 +1,127 @@
+"""``partgraph eval`` and ``partgraph interpolate``: metrics and latent interpolation of a
+trained box VAE run."""
+
+from __future__ import annotations
+
+import click
+
+from partgraph.hierarchy import HierarchyError
+from partgraph.io.semantics import SemanticsError
+from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
+
+USER_ERRORS = (StructureNetFormatError, HierarchyError, SemanticsError)
+
+
+class _Bars:
+    """One tqdm bar per stage of an evaluation, opened when the stage starts."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.bars: dict = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if stage not in self.bars:
+            self.bars[stage] = tqdm(total=total, desc=stage, unit="", leave=False)
+        self.bars[stage].update(done)
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+
+
+def _model_errors():
+    from partgraph_model.checkpoint import CheckpointError
+    from partgraph_model.data import DatasetError
+    from partgraph_model.evaluate import EvalError
+    from partgraph_model.interpolate import InterpolationError
+    from partgraph_model.train import RunError
+
+    return (*USER_ERRORS, CheckpointError, DatasetError, EvalError, InterpolationError, RunError)
+
+
+@click.command("eval")
+@click.argument("run", type=click.Path(exists=True))
+@click.option("--split", default="test", show_default=True, help="Split list to evaluate.")
+@click.option(
+    "--generate", default=0, show_default=True,
+    help="Also decode this many z ~ N(0, I) and compute the generation metrics.",
+)  # fmt: skip
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Dataset root (default: the one RUN was trained on).")  # fmt: skip
+@click.option("--all-shapes", is_flag=True, help="Full split list, not the clean subset.")
+@click.option("--points", default=2048, show_default=True, help="Points a generated shape.")
+@click.option("--seed", default=0, show_default=True, help="Latent and point-sampling seed.")
+@click.option("--batch-size", default=32, show_default=True)
+@click.option("--limit", type=int, default=None, help="Only the first N shapes of the split.")
+@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda...")
+@click.option(
+    "--backend", type=click.Choice(["auto", "gemm", "kdtree"]), default="auto",
+    show_default=True, help="Chamfer matrices: KD-tree on CPU, GEMM blocks on CUDA.",
+)  # fmt: skip
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="metrics.json path (default: RUN/metrics.json).")  # fmt: skip
+@click.option("--no-progress", is_flag=True)
+def eval_command(run, split, generate, dataset, all_shapes, points, seed, batch_size, limit,
+                 device, backend, out, no_progress) -> None:  # fmt: skip
+    """Reconstruction errors (E_P, E_H, E_R, E_rc, E_gc) of RUN on a split, and with
+    --generate the generation metrics (quality, coverage, MMD-CD, COV, 1-NNA); prints a
+    table with the protocol and writes metrics.json."""
+    from partgraph_model.evaluate import EvalSettings, evaluate_run, format_table
+
+    settings = EvalSettings(split=split, generate=generate, points=points, seed=seed,
+                            batch_size=batch_size, device=device, backend=backend,
+                            limit=limit)  # fmt: skip
+    bars = _Bars(not no_progress)
+    try:
+        result, path = evaluate_run(
+            run, settings, dataset, False if all_shapes else None, out, progress=bars
+        )
+    except _model_errors() as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        bars.close()
+    click.echo(format_table(result))
+    click.echo(f"wrote {path}")
+
+
+@click.command("interpolate")
+@click.argument("run", type=click.Path(exists=True))
+@click.argument("shape_a", type=click.Path(exists=True, dir_okay=False))
+@click.argument("shape_b", type=click.Path(exists=True, dir_okay=False))
+@click.option("--steps", default=8, show_default=True, help="Decoded steps, endpoints included.")
+@click.option("--out", required=True, type=click.Path(file_okay=False))
+@click.option("--part", default=None,
+              help="Interpolate only this part's subtree (label, e.g. chair_back).")  # fmt: skip
+@click.option(
+    "--format", "mesh_format", type=click.Choice(["obj", "ply", "glb"]), default="obj",
+    show_default=True,
+)  # fmt: skip
+@click.option("--device", default="auto", show_default=True)
+def interpolate_command(run, shape_a, shape_b, steps, out, part, mesh_format, device) -> None:
+    """Decode STEPS codes on the line between SHAPE_A's and SHAPE_B's codes (or, with
+    --part, between their part subtrees' features inside SHAPE_A): step_XX.json, box
+    meshes and interpolation.png in OUT."""
+    from partgraph_model.data import DatasetError, check_shape
+    from partgraph_model.interpolate import interpolate
+    from partgraph_model.sample import load_run_model
+    from partgraph_model.train import resolve_device
+
+    try:
+        model = load_run_model(run, resolve_device(device))
+        shapes = []
+        for path in (shape_a, shape_b):
+            shape = read_shape_json(path, category=model.config.category)
+            try:
+                check_shape(shape, model.semantics, model.config.max_children)
+            except DatasetError as exc:
+                raise DatasetError(f"cannot encode {path}: {exc}") from None
+            shapes.append(shape)
+        result = interpolate(model, shapes[0], shapes[1], out, steps, part, mesh_format)
+    except _model_errors() as exc:
+        raise click.ClickException(str(exc)) from None
+    sizes = ", ".join(str(len(s.parts())) for s in result.shapes)
+    click.echo(f"wrote {len(result.shapes)} steps (parts: {sizes}) to {out}")
