@@ -27,6 +27,7 @@ import torch
 
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
+from partgraph_model.boxes import unit_cube_samples
 from partgraph_model.metrics.generation import (
     GenerationProtocol,
     generation_metrics,
@@ -35,6 +36,7 @@ from partgraph_model.metrics.generation import (
 from partgraph_model.metrics.reconstruction import (
     ReconstructionErrors,
     ReconstructionProtocol,
+    hungarian_box_matcher,
     reconstruction_errors,
     summarize,
 )
@@ -114,9 +116,11 @@ def evaluate_reconstruction(
     """Summary (:func:`~partgraph_model.metrics.reconstruction.summarize`) and per-shape
     errors of the model's reconstructions of ``shapes``."""
     recons = reconstruct(model, shapes, batch_size, progress)
+    # The training matching: the model's own unit-cube sample set.
+    matcher = hungarian_box_matcher(unit_cube_samples(model.config.cube_per_side))
     errors = []
     for inp, rec in zip(shapes, recons, strict=True):
-        errors.append(reconstruction_errors(inp, rec))
+        errors.append(reconstruction_errors(inp, rec, matcher))
         progress("score", 1, len(shapes))
     return summarize(errors), errors
 
@@ -129,7 +133,8 @@ def evaluate_generation(
 ) -> dict:
     """Generation metrics of ``settings.generate`` samples against ``reference``."""
     generated = generate(model, settings.generate, settings.seed, settings.batch_size, progress)
-    gen_pts = sample_shapes(generated, settings.points, settings.seed)
+    # A decoded shape may collapse its boxes; it gets points anyway and scores badly.
+    gen_pts = sample_shapes(generated, settings.points, settings.seed, allow_degenerate=True)
     ref_pts = sample_shapes(list(reference), settings.points, settings.seed)
     total = num_pairs(len(gen_pts), len(ref_pts))
     values = generation_metrics(
@@ -178,7 +183,9 @@ def evaluate(
         },
         "reconstruction": {
             "metrics": summary,
-            "protocol": ReconstructionProtocol().to_dict(),
+            "protocol": ReconstructionProtocol(
+                extra={"matching_cube_per_side": model.config.cube_per_side}
+            ).to_dict(),
             "paper_box_ae_chair": PAPER_BOX_AE_CHAIR,
             "per_shape": [e.to_dict() for e in errors],
         },

@@ -150,3 +150,11 @@ def test_kdtree_and_gemm_backends_agree():
         np.testing.assert_allclose(tree.euclidean, dense.euclidean, atol=1e-6)
     with pytest.raises(ValueError, match="unknown chamfer backend"):
         chamfer_matrices(a, b, backend="faiss")
+
+
+def test_degenerate_boxes_can_be_sampled_when_asked():
+    segment = _box([0, 0, 0], [1.0, 0, 0])
+    with pytest.raises(SamplingError, match="shape seg: the leaf boxes have no surface area"):
+        sample_boxes([segment], 8, name="seg")
+    pts = sample_boxes([segment], 64, name="seg", allow_degenerate=True)
+    assert np.allclose(pts[:, 1:], 0) and np.all(np.abs(pts[:, 0]) <= 0.5 + 1e-12)

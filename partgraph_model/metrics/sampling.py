@@ -37,8 +37,19 @@ def box_faces(box: Box) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     return np.array(origins), np.array(edge_u), np.array(edge_v), np.abs(np.array(areas))
 
 
-def sample_boxes(boxes: list[Box], count: int, seed: int = 0, name: str = "<shape>") -> np.ndarray:
-    """``count`` points (count, 3) float64 uniformly on the union of the boxes' surfaces."""
+def sample_boxes(
+    boxes: list[Box],
+    count: int,
+    seed: int = 0,
+    name: str = "<shape>",
+    allow_degenerate: bool = False,
+) -> np.ndarray:
+    """``count`` points (count, 3) float64 uniformly on the union of the boxes' surfaces.
+
+    Boxes without any surface area (every size ~0 in two axes: segments or points) are a
+    :class:`SamplingError`, unless ``allow_degenerate``: then every face gets the same
+    weight, so a decoded shape made of collapsed boxes still gets points where its boxes
+    are (and scores badly, as it should)."""
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
     faces = [box_faces(b) for b in boxes]
@@ -46,25 +57,36 @@ def sample_boxes(boxes: list[Box], count: int, seed: int = 0, name: str = "<shap
         raise SamplingError(f"shape {name}: no leaf box to sample")
     origins, edge_u, edge_v, areas = (np.concatenate(parts) for parts in zip(*faces, strict=True))
     total = areas.sum()
-    if not np.isfinite(total) or total <= 0:
-        raise SamplingError(f"shape {name}: the leaf boxes have no surface area")
+    if not np.isfinite(total):
+        raise SamplingError(f"shape {name}: the leaf boxes have non-finite surface area")
+    if total <= 0:
+        if not allow_degenerate:
+            raise SamplingError(f"shape {name}: the leaf boxes have no surface area")
+        areas, total = np.ones_like(areas), float(len(areas))
     rng = np.random.default_rng(seed)
     face = rng.choice(len(areas), size=count, p=areas / total)
     uv = rng.random((count, 2))
     return origins[face] + uv[:, :1] * edge_u[face] + uv[:, 1:] * edge_v[face]
 
 
-def sample_shape(shape: Shape, count: int = 2048, seed: int = 0) -> np.ndarray:
+def sample_shape(
+    shape: Shape, count: int = 2048, seed: int = 0, allow_degenerate: bool = False
+) -> np.ndarray:
     """``count`` points (count, 3) on the surfaces of the shape's leaf boxes; a leaf
-    without a box is an error (generated and dataset shapes all carry boxes)."""
+    without a box is an error (generated and dataset shapes all carry boxes);
+    ``allow_degenerate`` as in :func:`sample_boxes`."""
     boxes = []
     for leaf in shape.leaves():
         if leaf.box is None:
             raise SamplingError(f"shape {shape.name}, part {leaf.id} ({leaf.full_label}): no box")
         boxes.append(leaf.box)
-    return sample_boxes(boxes, count, seed, shape.name)
+    return sample_boxes(boxes, count, seed, shape.name, allow_degenerate)
 
 
-def sample_shapes(shapes: list[Shape], count: int = 2048, seed: int = 0) -> np.ndarray:
+def sample_shapes(
+    shapes: list[Shape], count: int = 2048, seed: int = 0, allow_degenerate: bool = False
+) -> np.ndarray:
     """(N, count, 3) float32 samples of many shapes, each with the same ``seed``."""
-    return np.stack([sample_shape(s, count, seed) for s in shapes]).astype(np.float32)
+    return np.stack([sample_shape(s, count, seed, allow_degenerate) for s in shapes]).astype(
+        np.float32
+    )
