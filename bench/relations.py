@@ -40,18 +40,14 @@ from scipy.spatial import cKDTree
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from partgraph.geometry.sampling import sample_surface  # noqa: E402
-
 from partgraph.geometry.mesh import clean_mesh  # noqa: E402
 from partgraph.geometry.obb import fit_obb  # noqa: E402
+from partgraph.geometry.sampling import sample_surface  # noqa: E402
 from partgraph.hierarchy import EDGE_TYPES, Edge, Shape  # noqa: E402
 from partgraph.io.partnet import read_partnet_shape  # noqa: E402
 from partgraph.relations.detect import RelationConfig, annotate_relations  # noqa: E402
 from partgraph.relations.evaluate import empty_counts, score_shape  # noqa: E402
 from partgraph.relations.symmetry import axis_angle_rotation  # noqa: E402
-
-SYMS = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
-
 
 # ---------------------------------------------------------------------------
 # The released approach

@@ -274,12 +274,17 @@ def fitting_error(
     pts_a = a.dense_samples if dense else a.samples[:points]
     pts_b = b.dense_samples if dense else b.samples[:points]
     forward = b.surface_distance_to(apply_transform(matrix, translation, pts_a))
-    error = float(np.quantile(forward, quantile))
+    error = _upper(forward, quantile)
     if error > stop_above:
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
     backward = a.surface_distance_to(apply_transform(inv_m, inv_t, pts_b))
-    return max(error, float(np.quantile(backward, quantile)))
+    return max(error, _upper(backward, quantile))
+
+
+def _upper(values: np.ndarray, quantile: float) -> float:
+    """The ``quantile`` of ``values``; the plain maximum (much cheaper) at 1."""
+    return float(values.max() if quantile >= 1.0 else np.quantile(values, quantile))
 
 
 def quick_scores(
