@@ -51,7 +51,7 @@ def test_symmetric_mode_equals_full_matrix():
     np.testing.assert_allclose(half.squared, full.squared, atol=1e-12)
     np.testing.assert_allclose(half.euclidean, full.euclidean, atol=1e-6)
     assert np.all(np.diag(half.squared) == 0)
-    assert sum(done) <= 9 * 9 and sum(done) >= 9 * 10 // 2
+    assert sum(done) == 9 * 10 // 2  # the pairs a progress bar expects
 
 
 def test_identical_clouds_are_zero_and_distance_is_symmetric():

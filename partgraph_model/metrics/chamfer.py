@@ -136,7 +136,8 @@ def _gemm_matrices(
                 squared[i : i + rows, j : j + cols] = sq.double().cpu().numpy()
                 euclidean[i : i + rows, j : j + cols] = eu.double().cpu().numpy()
                 if progress is not None:
-                    progress(rows * cols)
+                    diagonal = symmetric and i == j  # counts its upper triangle only
+                    progress(rows * (rows + 1) // 2 if diagonal else rows * cols)
     return ChamferMatrices(squared, euclidean)
 
 
