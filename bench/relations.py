@@ -164,13 +164,15 @@ def released_annotate(shape: Shape, seed: int = 0) -> None:
 # Runs
 
 
-def _timed(fn, repeat: int) -> float:
-    best = np.inf
+def _timed(fn, repeat: int) -> tuple[float, float]:
+    """Best wall-clock and best CPU (this process) seconds over ``repeat`` runs."""
+    wall = cpu = np.inf
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+        wall = min(wall, time.perf_counter() - start)
+        cpu = min(cpu, time.process_time() - start_cpu)
+    return wall, cpu
 
 
 def _with_boxes(folder: Path) -> Shape:
@@ -254,10 +256,13 @@ def main() -> None:
                 counts[name][kind].add(c)
 
     print(f"relation detection, {len(folders)} fixture shapes ({n_parents} parents,"
-          f" {n_pairs} sibling pairs); best of {args.repeat} runs per shape\n")
-    ref = statistics.median(times["released (re-impl.)"])
+          f" {n_pairs} sibling pairs); best of {args.repeat} runs per shape;"
+          f" ratio = median against the released detector's\n")
+    ref = statistics.median(t for t, _ in times["released (re-impl.)"])
+    ref_cpu = statistics.median(c for _, c in times["released (re-impl.)"])
     header = f"{'method':<24}" + "".join(f"{t:>15}" for t in EDGE_TYPES)
-    header += f"{'ms/shape med':>14}{'mean':>8}{'p95':>8}{'vs released':>13}"
+    header += f"{'wall ms med':>13}{'mean':>7}{'p95':>7}{'ratio':>7}"
+    header += f"{'cpu ms med':>12}{'mean':>7}{'ratio':>7}"
     print(header)
     print(f"{'':<24}" + "".join(f"{'recall/prec':>15}" for _ in EDGE_TYPES))
     for name in methods:
@@ -265,9 +270,11 @@ def main() -> None:
         for kind in EDGE_TYPES:
             c = counts[name][kind]
             row += f"{c.recall:>8.3f}/{c.precision:.3f}"
-        t = np.array(times[name]) * 1e3
-        row += f"{np.median(t):>14.1f}{t.mean():>8.1f}{np.percentile(t, 95):>8.1f}"
-        row += f"{np.median(t) / (ref * 1e3):>12.2f}x"
+        t = np.array([w for w, _ in times[name]]) * 1e3
+        c = np.array([c for _, c in times[name]]) * 1e3
+        row += f"{np.median(t):>13.1f}{t.mean():>7.1f}{np.percentile(t, 95):>7.1f}"
+        row += f"{np.median(t) / (ref * 1e3):>6.2f}x"
+        row += f"{np.median(c):>12.1f}{c.mean():>7.1f}{np.median(c) / (ref_cpu * 1e3):>6.2f}x"
         print(row)
     print("\n(symmetry scored on same-label pairs, the pairs both detectors test;"
           " 'all-pairs' tests and scores every sibling pair)")
