@@ -139,3 +139,25 @@ def test_geometry_errors_grow_with_noise():
             part.box = aabb(part.box.center + rng.normal(scale=scale, size=3), part.box.size)
         values.append(reconstruction_errors(shape, rec).e_p)
     assert values[0] < values[1] < values[2]
+
+
+def test_default_matcher_is_the_training_matching():
+    import torch
+
+    from partgraph_model.boxes import unit_cube_samples
+    from partgraph_model.matching import match_children
+    from partgraph_model.metrics.reconstruction import hungarian_box_matcher
+
+    rng = np.random.default_rng(7)
+    inputs = [aabb(rng.uniform(-0.5, 0.5, 3), rng.uniform(0.05, 0.4, 3)) for _ in range(4)]
+    recons = [aabb(rng.uniform(-0.5, 0.5, 3), rng.uniform(0.05, 0.4, 3)) for _ in range(6)]
+    cube = unit_cube_samples(3)
+    pairs = hungarian_box_matcher(cube)(inputs, recons)
+    gt = torch.tensor(np.array([b.to_quat10() for b in inputs]), dtype=torch.float32)
+    pred = torch.tensor(np.array([b.to_quat10() for b in recons]), dtype=torch.float32)
+    slot, _ = match_children(gt, pred[None], torch.zeros(4, dtype=torch.long), cube)
+    assert pairs == [(i, int(s)) for i, s in enumerate(slot)]
+    # More input children than reconstructed ones: the surplus stays unmatched.
+    swapped = hungarian_box_matcher(cube)(recons, inputs)
+    assert sorted(j for _, j in swapped) == [0, 1, 2, 3] and len(swapped) == 4
+    assert sorted((j, i) for i, j in swapped) == pairs  # the same optimal assignment
