@@ -134,7 +134,9 @@ def main() -> None:
           f" {args.points} points each (leaf box surfaces, area-weighted), no normalisation"
           " beyond the unit sphere; squared CD (sum of means) for MMD/COV/1-NNA,"
           " non-squared CD ((sum of means) / 2) for quality/coverage")  # fmt: skip
-    print(f"pairs at full size: {full_pairs:,}")
+    queries = 2 * args.points * full_pairs
+    print(f"pairs at full size: {full_pairs:,} ({queries:.2e} nearest-neighbour queries,"
+          f" {queries * args.points:.2e} point distances by brute force)")  # fmt: skip
 
     n = args.subset if not args.full else max(args.generated, args.reference)
     ng = args.generated if args.full else n
