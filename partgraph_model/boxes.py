@@ -102,12 +102,17 @@ def squared_distances(a: Tensor, b: Tensor) -> Tensor:
 
 
 def fast_squared_distances(a: Tensor, b: Tensor) -> Tensor:
-    """Like :func:`squared_distances` through |a|^2 + |b|^2 - 2 a.b (one batched product,
-    no (..., P, Q, 3) intermediate); clamped at 0. For searches and no-gradient costs: its
-    rounding error is about 1e-7 of the squared norms."""
-    aa = (a * a).sum(-1)[..., :, None]
-    bb = (b * b).sum(-1)[..., None, :]
-    return (aa + bb - 2 * (a @ b.transpose(-1, -2))).clamp_min(0.0)
+    """Like :func:`squared_distances` through |a|^2 + |b|^2 - 2 a.b (one fused batched
+    product, no (..., P, Q, 3) intermediate); clamped at 0. For searches and no-gradient
+    costs: its rounding error is about 1e-7 of the squared norms."""
+    a, b = torch.broadcast_tensors(a[..., :, None, :], b[..., None, :, :])
+    a, b = a[..., :, 0, :], b[..., 0, :, :]
+    lead = a.shape[:-2]
+    a3 = a.reshape(-1, *a.shape[-2:])
+    b3 = b.reshape(-1, *b.shape[-2:])
+    sq = (a3 * a3).sum(-1)[:, :, None] + (b3 * b3).sum(-1)[:, None, :]
+    d = torch.baddbmm(sq, a3, b3.transpose(1, 2), alpha=-2.0).clamp_min_(0.0)
+    return d.reshape(*lead, a.shape[-2], b.shape[-2])
 
 
 def nearest_squared(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
@@ -147,17 +152,24 @@ def box_distance(a: Tensor, b: Tensor, cube: CubeSamples) -> Tensor:
 
 
 def box_distance_matrix(
-    a: Tensor, b: Tensor, cube: CubeSamples, chunk: int = 1024
+    a: Tensor, b: Tensor, graph: Tensor, cube: CubeSamples, chunk: int = 8192
 ) -> Tensor:
-    """(M, 10) boxes against (M, K, 10) boxes -> (M, K) box distances, evaluated in chunks
-    of rows so memory stays bounded (used without gradients for matching)."""
-    out = []
-    for start in range(0, a.shape[0], max(1, chunk // max(1, b.shape[1]))):
-        stop = start + max(1, chunk // max(1, b.shape[1]))
-        out.append(box_distance(a[start:stop, None, :], b[start:stop], cube))
-    if not out:
-        return a.new_zeros(0, b.shape[1])
-    return torch.cat(out)
+    """Box distances of (M, 10) boxes against the K boxes of their graph: ``b`` (G, K, 10),
+    ``graph`` (M,) -> (M, K); without gradients (matching costs). Samples of every box are
+    placed once; the pairs are evaluated in chunks of about ``chunk`` to bound memory."""
+    with torch.no_grad():
+        pa, wa = box_points(a, cube), box_point_weights(a, cube)  # (M, S, 3), (M, S)
+        pb, wb = box_points(b, cube), box_point_weights(b, cube)  # (G, K, S, 3), (G, K, S)
+        k = b.shape[1]
+        rows = max(1, chunk // max(1, k))
+        out = []
+        for start in range(0, a.shape[0], rows):
+            sl = slice(start, start + rows)
+            g = graph[sl]
+            d = fast_squared_distances(pa[sl, None], pb[g])  # (m, K, S, S)
+            cost = (d.min(dim=-1).values * wa[sl, None]).sum(-1)
+            out.append(cost + (d.min(dim=-2).values * wb[g]).sum(-1))
+    return torch.cat(out) if out else a.new_zeros(0, k)
 
 
 def orientation_loss(a: Tensor, b: Tensor) -> Tensor:

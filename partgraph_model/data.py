@@ -114,7 +114,10 @@ class ShapeArrays:
     ``boxes`` (N, 10) float32 quaternion boxes; ``labels`` (N,) vocabulary indices;
     ``parent`` (N,) (-1 at the root); ``slot`` (N,) index among the parent's children;
     ``size`` (N,) subtree node count (a subtree is the id range [i, i + size)); ``depth``
-    (N,); ``leaf`` (N,) bool; ``edges`` (E, 4): parent id, child a, child b, type index.
+    (N,); ``leaf`` (N,) bool; ``edges`` (E, 4): parent id, child a, child b, type index;
+    ``edge_nodes`` (E, 2): node ids of children a and b; ``edge_pairs`` (P, 3): edge index,
+    node of a's subtree, node of b's subtree (every subtree node for symmetries, leaves
+    only for adjacency: the node pairs of the structure-consistency terms).
     """
 
     name: str
@@ -126,6 +129,20 @@ class ShapeArrays:
     depth: np.ndarray
     leaf: np.ndarray
     edges: np.ndarray
+    edge_nodes: np.ndarray
+    edge_pairs: np.ndarray
+
+
+def _edge_pairs(edge_nodes, edges, size, leaf) -> np.ndarray:
+    pairs = [np.zeros((0, 3), dtype=np.int64)]
+    for r, ((na, nb), typ) in enumerate(zip(edge_nodes, edges[:, 3], strict=True)):
+        a_nodes = np.arange(na, na + size[na])
+        b_nodes = np.arange(nb, nb + size[nb])
+        if EDGE_TYPES[typ] == "ADJ":
+            a_nodes, b_nodes = a_nodes[leaf[a_nodes]], b_nodes[leaf[b_nodes]]
+        ai, bi = np.meshgrid(a_nodes, b_nodes, indexing="ij")
+        pairs.append(np.stack([np.full(ai.size, r), ai.ravel(), bi.ravel()], axis=1))
+    return np.concatenate(pairs).astype(np.int64)
 
 
 def shape_arrays(shape: Shape, semantics: Semantics) -> ShapeArrays:
@@ -134,16 +151,20 @@ def shape_arrays(shape: Shape, semantics: Semantics) -> ShapeArrays:
     parent = np.full(n, -1, dtype=np.int64)
     slot = np.zeros(n, dtype=np.int64)
     depth = np.zeros(n, dtype=np.int64)
-    edges = []
+    edges, edge_nodes = [], []
     for part in parts:
         for k, child in enumerate(part.children):
             parent[child.id], slot[child.id] = part.id, k
             depth[child.id] = depth[part.id] + 1
         for e in part.edges:
             edges.append((part.id, e.part_a, e.part_b, EDGE_TYPES.index(e.type)))
+            edge_nodes.append((part.children[e.part_a].id, part.children[e.part_b].id))
     size = np.ones(n, dtype=np.int64)
     for i in range(n - 1, 0, -1):
         size[parent[i]] += size[i]
+    edges_np = np.array(edges, dtype=np.int64).reshape(-1, 4)
+    edge_nodes_np = np.array(edge_nodes, dtype=np.int64).reshape(-1, 2)
+    leaf = np.array([p.is_leaf for p in parts])
     return ShapeArrays(
         name=shape.name,
         boxes=np.stack([p.box.to_quat10() for p in parts]).astype(np.float32),
@@ -152,8 +173,10 @@ def shape_arrays(shape: Shape, semantics: Semantics) -> ShapeArrays:
         slot=slot,
         size=size,
         depth=depth,
-        leaf=np.array([p.is_leaf for p in parts]),
-        edges=np.array(edges, dtype=np.int64).reshape(-1, 4),
+        leaf=leaf,
+        edges=edges_np,
+        edge_nodes=edge_nodes_np,
+        edge_pairs=_edge_pairs(edge_nodes_np, edges_np, size, leaf),
     )
 
 
@@ -248,91 +271,85 @@ def _long(values) -> Tensor:
     return torch.as_tensor(np.asarray(values, dtype=np.int64).reshape(-1))
 
 
-def _relations(items: list[tuple[int, int, int, int, np.ndarray, np.ndarray]]) -> Relations:
-    pairs = []
-    for r, (_, _, _, _, a_nodes, b_nodes) in enumerate(items):
-        ai, bi = np.meshgrid(a_nodes, b_nodes, indexing="ij")
-        pairs.append(np.stack([np.full(ai.size, r), ai.ravel(), bi.ravel()], axis=1))
+def _relations(
+    edge_shape: np.ndarray, edges: np.ndarray, nodes: np.ndarray, pairs: np.ndarray,
+    keep: np.ndarray,
+) -> Relations:
+    """The relations selected by ``keep`` (E,) bool, renumbered 0..R-1, with their pairs."""
+    new_index = np.cumsum(keep) - 1
+    pairs = pairs[keep[pairs[:, 0]]]
     return Relations(
-        edge_shape=_long([it[0] for it in items]),
-        edge_type=_long([it[1] for it in items]),
-        edge_from=_long([it[2] for it in items]),
-        edge_to=_long([it[3] for it in items]),
+        edge_shape=_long(edge_shape[keep]),
+        edge_type=_long(edges[keep, 3]),
+        edge_from=_long(nodes[keep, 0]),
+        edge_to=_long(nodes[keep, 1]),
         pairs=torch.as_tensor(
-            np.concatenate(pairs).astype(np.int64) if pairs else np.zeros((0, 3), np.int64)
+            np.stack([new_index[pairs[:, 0]], pairs[:, 1], pairs[:, 2]], axis=1).reshape(-1, 3)
         ),
     )
 
 
 def collate(trees: Sequence[ShapeArrays]) -> TreeBatch:
     """Flatten per-shape arrays into one :class:`TreeBatch` (pure bookkeeping, numpy)."""
-    offsets = np.cumsum([0] + [len(t.labels) for t in trees])
+    sizes = [len(t.labels) for t in trees]
+    offsets = np.cumsum([0] + sizes)
     boxes = np.concatenate([t.boxes for t in trees])
     labels = np.concatenate([t.labels for t in trees])
     leaf = np.concatenate([t.leaf for t in trees])
-    node_shape = np.concatenate([np.full(len(t.labels), s) for s, t in enumerate(trees)])
+    node_shape = np.repeat(np.arange(len(trees)), sizes)
     depth = np.concatenate([t.depth for t in trees])
     parent = np.concatenate(
         [np.where(t.parent >= 0, t.parent + o, -1) for t, o in zip(trees, offsets, strict=False)]
     )
     slot = np.concatenate([t.slot for t in trees])
+    # Edges of the whole batch in batch node ids; edge e of shape s is row e + edge offset.
+    edge_counts = [len(t.edges) for t in trees]
+    edge_offsets = np.cumsum([0] + edge_counts)
+    edge_shape = np.repeat(np.arange(len(trees)), edge_counts)
+    edges = np.concatenate([t.edges for t in trees]).reshape(-1, 4)
+    node_off = offsets[:-1][edge_shape]
+    edge_parent = edges[:, 0] + node_off
+    edge_nodes = np.concatenate([t.edge_nodes for t in trees]).reshape(-1, 2) + node_off[:, None]
+    pairs = np.concatenate(
+        [t.edge_pairs + [eo, o, o] for t, eo, o in zip(trees, edge_offsets, offsets, strict=False)]
+    ).reshape(-1, 3)
 
     levels: list[Level] = []
-    prev_pos: dict[int, int] = {}
+    graph_of = np.full(len(labels), -1, dtype=np.int64)
+    pos = np.full(len(labels), -1, dtype=np.int64)
+    prev_pos = pos.copy()
     max_depth = int(depth.max()) if len(depth) else 0
     for d in range(max_depth):
-        parents = np.nonzero((depth == d) & ~leaf)[0]
-        graph_of = {int(p): g for g, p in enumerate(parents)}
-        children = np.nonzero(depth == d + 1)[0]
+        parents = np.flatnonzero((depth == d) & ~leaf)
+        graph_of[parents] = np.arange(len(parents))
+        children = np.flatnonzero(depth == d + 1)
+        child_graph = graph_of[parent[children]]
         # Graph-major order: sort children by (graph, slot); preorder alone interleaves.
-        child_graph = np.array([graph_of[int(parent[c])] for c in children], dtype=np.int64)
         order = np.lexsort((slot[children], child_graph))
         children, child_graph = children[order], child_graph[order]
-        pos = {int(c): i for i, c in enumerate(children)}
-        e_graph, e_a, e_b, e_type = [], [], [], []
-        for s, t in enumerate(trees):
-            for p, a, b, typ in t.edges:
-                node = int(p + offsets[s])
-                if node in graph_of:
-                    kids = np.nonzero(parent[children] == node)[0]
-                    e_graph.append(graph_of[node])
-                    e_a.append(kids[a])
-                    e_b.append(kids[b])
-                    e_type.append(typ)
+        pos[children] = np.arange(len(children))
+        here = np.flatnonzero(depth[edge_parent] == d)
         levels.append(
             Level(
                 parent_node=_long(parents),
                 parent_shape=_long(node_shape[parents]),
                 parent_label=_long(labels[parents]),
-                parent_pos=_long([prev_pos[int(p)] if d else -1 for p in parents]),
+                parent_pos=_long(prev_pos[parents] if d else np.full(len(parents), -1)),
                 child_node=_long(children),
                 child_graph=_long(child_graph),
                 child_slot=_long(slot[children]),
                 child_label=_long(labels[children]),
                 child_box=torch.as_tensor(boxes[children]),
                 child_leaf=torch.as_tensor(leaf[children]),
-                edge_graph=_long(e_graph),
-                edge_a=_long(e_a),
-                edge_b=_long(e_b),
-                edge_type=_long(e_type),
+                edge_graph=_long(graph_of[edge_parent[here]]),
+                edge_a=_long(pos[edge_nodes[here, 0]]),
+                edge_b=_long(pos[edge_nodes[here, 1]]),
+                edge_type=_long(edges[here, 3]),
             )
         )
-        prev_pos = pos
+        prev_pos = pos.copy()
 
-    sym, adj = [], []
-    for s, t in enumerate(trees):
-        o = offsets[s]
-        for p, a, b, typ in t.edges:
-            kids = np.nonzero(t.parent == p)[0]  # preorder = slot order
-            na, nb = int(kids[a]), int(kids[b])
-            a_nodes = np.arange(na, na + t.size[na])
-            b_nodes = np.arange(nb, nb + t.size[nb])
-            if EDGE_TYPES[typ] == "ADJ":
-                a_nodes, b_nodes = a_nodes[t.leaf[a_nodes]], b_nodes[t.leaf[b_nodes]]
-                adj.append((s, typ, na + o, nb + o, a_nodes + o, b_nodes + o))
-            else:
-                sym.append((s, typ, na + o, nb + o, a_nodes + o, b_nodes + o))
-
+    is_adj = edges[:, 3] == EDGE_TYPES.index("ADJ")
     return TreeBatch(
         names=[t.name for t in trees],
         node_shape=_long(node_shape),
@@ -341,8 +358,8 @@ def collate(trees: Sequence[ShapeArrays]) -> TreeBatch:
         leaf=torch.as_tensor(leaf),
         root_node=_long(offsets[:-1]),
         levels=levels,
-        sym=_relations(sym),
-        adj=_relations(adj),
+        sym=_relations(edge_shape, edges, edge_nodes, pairs, ~is_adj),
+        adj=_relations(edge_shape, edges, edge_nodes, pairs, is_adj),
     )
 
 

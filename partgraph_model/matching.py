@@ -50,5 +50,5 @@ def match_children(
     ``graph`` (M,). Returns (slot (M,) long, cost (M, n)); no gradients flow.
     """
     with torch.no_grad():
-        cost = box_distance_matrix(gt_boxes, pred_boxes[graph], cube)
+        cost = box_distance_matrix(gt_boxes, pred_boxes, graph, cube)
     return assign_rows(cost, graph), cost

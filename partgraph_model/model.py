@@ -69,7 +69,7 @@ class ModelConfig:
     iterations: int = 2
     variational: bool = True
     max_depth: int = 10
-    cube_per_side: int = 3
+    cube_per_side: int = 2
     extra: dict = field(default_factory=dict)
 
     @classmethod

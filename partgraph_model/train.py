@@ -132,7 +132,8 @@ def run_epoch(
         for name in LOSS_NAMES:
             sums[name] += float(losses[name].detach().mean()) * n
         if progress is not None:
-            progress(n, float(total.detach()), {k: float(v.detach().mean()) for k, v in losses.items()})
+            terms = {k: float(v.detach().mean()) for k, v in losses.items()}
+            progress(n, float(total.detach()), terms)
     return _mean_terms(sums, len(order))
 
 
