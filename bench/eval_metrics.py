@@ -7,12 +7,13 @@ each 2048 x 2048 nearest-neighbour distances both ways. This script times, on th
 random box shapes in the same run:
 
 * ``auto``: :func:`partgraph_model.metrics.generation.generation_metrics` as ``partgraph
-  eval`` runs it (on a CPU: exact KD-tree search, pairs spread over threads);
+  eval`` runs it (on a CPU: exact KD-tree search, each query spread over all cores);
 * ``gemm``: the same with the dense backend (chunked GEMM blocks of many pairs at once,
   torch; the CUDA path);
 * ``per-pair``: the straightforward loop, one ``torch.cdist`` and two minima a pair (the
   way most released evaluation scripts compute it);
-* ``kd-tree``: one scipy ``cKDTree`` a cloud, two nearest-neighbour queries a pair.
+* ``KD-tree, 1 thread``: the ``auto`` CPU search without threads (one scipy ``cKDTree``
+  a cloud, two nearest-neighbour queries a pair).
 
 Each is run on a subset (``--subset`` shapes a side) whose pair count is exact, and
 extrapolated linearly in pairs to the full size (the cost per pair does not depend on
@@ -84,7 +85,7 @@ def per_pair_matrices(gen: np.ndarray, ref: np.ndarray) -> GenerationMatrices:
 
 
 def kdtree_matrices(gen: np.ndarray, ref: np.ndarray) -> GenerationMatrices:
-    """Baseline: exact nearest neighbours with one scipy KD-tree a cloud."""
+    """Baseline: exact nearest neighbours with one scipy KD-tree a cloud, one thread."""
     trees_g = [cKDTree(x) for x in gen.astype(np.float64)]
     trees_r = [cKDTree(x) for x in ref.astype(np.float64)]
 
@@ -92,8 +93,8 @@ def kdtree_matrices(gen: np.ndarray, ref: np.ndarray) -> GenerationMatrices:
         sq, eu = np.zeros((len(a), len(b))), np.zeros((len(a), len(b)))
         for i in range(len(a)):
             for j in range(i + 1 if symmetric else 0, len(b)):
-                d1, _ = tb[j].query(a[i], workers=-1)
-                d2, _ = ta[i].query(b[j], workers=-1)
+                d1, _ = tb[j].query(a[i], workers=1)
+                d2, _ = ta[i].query(b[j], workers=1)
                 sq[i, j] = np.mean(d1**2) + np.mean(d2**2)
                 eu[i, j] = (np.mean(d1) + np.mean(d2)) / 2
         if symmetric:
@@ -161,7 +162,7 @@ def main() -> None:
     rows.append(("auto, baseline subset", nb, nb, bpairs, t_small))
     rows.append(("gemm (chunked, batched)", nb, nb, bpairs, t_gemm))
     rows.append(("per-pair cdist loop", nb, nb, bpairs, t_loop))
-    rows.append(("per-pair KD-tree, 1 loop", nb, nb, bpairs, t_tree))
+    rows.append(("KD-tree, 1 thread", nb, nb, bpairs, t_tree))
 
     ref_per_pair = t_small / bpairs
     print()

@@ -17,8 +17,8 @@ A block of ``ca x cb`` shape pairs is one matrix product ``(ca P, 3) x (3, cb Q)
 that ``ca * cb * P * Q`` stays under ``max_elements`` (the memory the block needs is 4 or
 8 bytes per element). Runs on whatever device the points are moved to (CPU or CUDA).
 
-On a CPU an exact KD-tree search (scipy ``cKDTree``, one tree a cloud, pairs spread over
-threads) is several times faster than the dense blocks, which are a GPU's strength;
+On a CPU an exact KD-tree search (scipy ``cKDTree``, one tree a cloud, each query's points
+spread over threads) is several times faster than the dense blocks, which are a GPU's strength;
 ``backend="auto"`` picks the KD-tree on CPU and the GEMM blocks on CUDA. Both give the
 same distances (the KD-tree in float64).
 """
@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,23 +150,17 @@ def _kdtree_matrices(
     trees_b = [cKDTree(x) for x in b]
     trees_a = trees_b if symmetric else [cKDTree(x) for x in a]
     n_a, n_b = len(a), len(b)
-
-    def row(i: int) -> tuple[np.ndarray, np.ndarray]:
-        sq, eu = np.zeros(n_b), np.zeros(n_b)
-        for j in range(i if symmetric else 0, n_b):
-            d1 = trees_b[j].query(a[i])[0]  # cKDTree releases the GIL: rows run in parallel
-            d2 = trees_a[i].query(b[j])[0]
-            sq[j] = np.mean(d1 * d1) + np.mean(d2 * d2)
-            eu[j] = (np.mean(d1) + np.mean(d2)) / 2.0
-        return sq, eu
-
     squared = np.zeros((n_a, n_b))
     euclidean = np.zeros((n_a, n_b))
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        for i, (sq, eu) in enumerate(pool.map(row, range(n_a))):
-            squared[i], euclidean[i] = sq, eu
-            if progress is not None:
-                progress(n_b - i if symmetric else n_b)
+    for i in range(n_a):
+        for j in range(i if symmetric else 0, n_b):
+            # scipy splits each query's points over ``threads`` native threads.
+            d1 = trees_b[j].query(a[i], workers=threads)[0]
+            d2 = trees_a[i].query(b[j], workers=threads)[0]
+            squared[i, j] = np.mean(d1 * d1) + np.mean(d2 * d2)
+            euclidean[i, j] = (np.mean(d1) + np.mean(d2)) / 2.0
+        if progress is not None:
+            progress(n_b - i if symmetric else n_b)
     return ChamferMatrices(squared, euclidean)
 
 
