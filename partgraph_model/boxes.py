@@ -151,24 +151,16 @@ def box_distance(a: Tensor, b: Tensor, cube: CubeSamples) -> Tensor:
     )  # fmt: skip
 
 
-def box_distance_matrix(
-    a: Tensor, b: Tensor, graph: Tensor, cube: CubeSamples, chunk: int = 8192
-) -> Tensor:
-    """Box distances of (M, 10) boxes against the K boxes of their graph: ``b`` (G, K, 10),
-    ``graph`` (M,) -> (M, K); without gradients (matching costs). Samples of every box are
-    placed once; the pairs are evaluated in chunks of about ``chunk`` to bound memory."""
+def box_distance_matrix(a: Tensor, b: Tensor, cube: CubeSamples, chunk: int = 8192) -> Tensor:
+    """(M, 10) boxes against (M, K, 10) boxes -> (M, K) box distances, without gradients
+    (matching costs), evaluated in chunks of about ``chunk`` box pairs to bound memory."""
+    k = b.shape[1]
+    rows = max(1, chunk // max(1, k))
+    out = []
     with torch.no_grad():
-        pa, wa = box_points(a, cube), box_point_weights(a, cube)  # (M, S, 3), (M, S)
-        pb, wb = box_points(b, cube), box_point_weights(b, cube)  # (G, K, S, 3), (G, K, S)
-        k = b.shape[1]
-        rows = max(1, chunk // max(1, k))
-        out = []
         for start in range(0, a.shape[0], rows):
             sl = slice(start, start + rows)
-            g = graph[sl]
-            d = fast_squared_distances(pa[sl, None], pb[g])  # (m, K, S, S)
-            cost = (d.min(dim=-1).values * wa[sl, None]).sum(-1)
-            out.append(cost + (d.min(dim=-2).values * wb[g]).sum(-1))
+            out.append(box_distance(a[sl, None, :], b[sl], cube))
     return torch.cat(out) if out else a.new_zeros(0, k)
 
 

@@ -16,8 +16,8 @@ from partgraph_model.boxes import CubeSamples, box_distance_matrix
 
 
 def hungarian(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum-cost assignment of the rows of ``cost`` (m, n), m <= n, to distinct columns.
-    Returns (rows, cols), both (m,), rows sorted ascending."""
+    """Minimum-cost assignment between the rows and columns of ``cost`` (m, n): min(m, n)
+    pairs, each row and column used at most once. Returns (rows, cols), rows ascending."""
     rows, cols = linear_sum_assignment(np.asarray(cost, dtype=np.float64))
     return rows, cols
 
@@ -50,5 +50,5 @@ def match_children(
     ``graph`` (M,). Returns (slot (M,) long, cost (M, n)); no gradients flow.
     """
     with torch.no_grad():
-        cost = box_distance_matrix(gt_boxes, pred_boxes, graph, cube)
+        cost = box_distance_matrix(gt_boxes, pred_boxes[graph], cube)
     return assign_rows(cost, graph), cost

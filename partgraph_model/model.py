@@ -11,9 +11,12 @@ Public API (used by eval and interpolation):
 * ``encode(shapes) -> (mu, logvar)`` and ``encode_batch(batch)``;
 * ``decode(z) -> list[Shape]``;
 * ``losses(batch) -> dict[str, Tensor]`` (per-shape terms, see :class:`LossWeights`);
-* ``box_encoder`` / ``box_decoder`` are the part-geometry modules; another geometry
-  (point clouds) plugs in by replacing them with modules of the same signatures
-  (part input (..., D) -> (..., F); (..., F) -> part output) and ``geometry_loss``.
+* part geometry is pluggable: ``box_encoder`` ((..., D) part geometry -> (..., F)) and
+  ``box_decoder`` ((..., F) -> (..., D)) plus the geometry hooks ``shape_arrays``,
+  ``geometry_loss``, ``match_cost``, ``unused_geometry_loss``, ``relation_boxes`` and
+  ``set_part_geometry``. For boxes D = 10; a subclass (point clouds, D = 3P) overrides
+  the modules and hooks and everything else (batching, matching, losses, decoding) is
+  shared.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from partgraph.io.semantics import Semantics
 from partgraph_model.boxes import (
     CubeSamples,
     box_distance,
+    box_distance_matrix,
     orientation_loss,
     relation_params,
     unit_cube_samples,
@@ -50,7 +54,7 @@ from partgraph_model.losses import (
     symmetry_loss,
     unused_box_loss,
 )
-from partgraph_model.matching import match_children
+from partgraph_model.matching import assign_rows
 
 LOSS_NAMES = tuple(LossWeights.names())
 
@@ -146,9 +150,29 @@ class StructureNetVAE(nn.Module):
     def shape_arrays(self, shapes: Sequence[Shape]) -> list[ShapeArrays]:
         return [shape_arrays(s, self.semantics) for s in shapes]
 
+    # -- geometry hooks (overridden by other part geometries) ------------------
+
     def geometry_loss(self, pred: Tensor, gt: Tensor) -> dict[str, Tensor]:
         """Per-part geometry losses: box distance and orientation, (M, 10) -> (M,) each."""
         return {"box": box_distance(pred, gt, self.cube), "orient": orientation_loss(pred, gt)}
+
+    def match_cost(self, gt: Tensor, pred: Tensor) -> Tensor:
+        """Matching cost of (M, D) ground-truth children against the (M, n, D) slots of
+        their graphs -> (M, n), without gradients: the box distance."""
+        return box_distance_matrix(gt, pred, self.cube)
+
+    def unused_geometry_loss(self, slot_out: Tensor, used: Tensor) -> Tensor:
+        """(G, n, D) slot outputs, (G, n) matched -> (G,): unmatched boxes shrink to 0."""
+        return unused_box_loss(slot_out, used)
+
+    def relation_boxes(self, out: Tensor) -> Tensor:
+        """(..., D) decoded part geometry -> (..., 10) boxes for structure consistency and
+        edge params (the boxes themselves here)."""
+        return out
+
+    def set_part_geometry(self, part: Part, out: np.ndarray) -> None:
+        """Store a decoded part's geometry (D,) on ``part`` (its box here)."""
+        part.box = Box.from_quat10(out)
 
     # -- encoder -------------------------------------------------------------
 
@@ -215,6 +239,7 @@ class StructureNetVAE(nn.Module):
             nodes.append(lv.child_node)
             boxes.append(matched_boxes)
         pred = torch.cat(boxes)[torch.argsort(torch.cat(nodes))]  # (N, 10) by batch node
+        pred = self.relation_boxes(pred)
         out["sym"] = symmetry_loss(pred, batch.sym, self.cube, b)
         out["adj"] = adjacency_loss(pred, batch.adj, self.cube, b)
         return out
@@ -225,8 +250,8 @@ class StructureNetVAE(nn.Module):
         and boxes."""
         graphs = self.child_decoder(parent)
         slot_boxes = self.box_decoder(graphs.feats)  # (G, n, 10)
-        slot, _ = match_children(lv.child_box, slot_boxes, lv.child_graph, self.cube)
         g = lv.child_graph
+        slot = assign_rows(self.match_cost(lv.child_box, slot_boxes[g].detach()), g)
         feats, boxes = graphs.feats[g, slot], slot_boxes[g, slot]
         used = torch.zeros_like(graphs.exists_logits).index_put((g, slot), boxes.new_ones(()))
         edges = torch.zeros_like(graphs.edge_logits)
@@ -239,7 +264,7 @@ class StructureNetVAE(nn.Module):
         valid = self.valid_child[lv.parent_label[g]]
         terms = [
             ("box", geometry["box"], True),
-            ("box", unused_box_loss(slot_boxes, used), False),
+            ("box", self.unused_geometry_loss(slot_boxes, used), False),
             ("orient", geometry["orient"], True),
             ("exists", exists_loss(graphs.exists_logits, used), False),
             ("edge", edge_loss(graphs.edge_logits, edges), False),
@@ -264,10 +289,9 @@ class StructureNetVAE(nn.Module):
         root_leaf = (self.leaf_classifier(feats) > 0).cpu().numpy()
         labels = self.config.labels
         has_children = self.valid_child.any(dim=1).cpu().numpy()
-        roots = [
-            Part(label=labels[self.root_label], box=Box.from_quat10(root_boxes[i]))
-            for i in range(b)
-        ]
+        roots = [Part(label=labels[self.root_label]) for _ in range(b)]
+        for root, geometry in zip(roots, root_boxes, strict=True):
+            self.set_part_geometry(root, geometry)
         frontier = [
             (roots[i], i, self.root_label)
             for i in range(b)
@@ -306,7 +330,7 @@ class StructureNetVAE(nn.Module):
             for k in slots:
                 lab = int(label_np[g, k])
                 child = Part(label=self.config.labels[lab].rsplit("/", 1)[-1])
-                child.box = Box.from_quat10(boxes_np[g, k])
+                self.set_part_geometry(child, boxes_np[g, k])
                 part.children.append(child)
                 if not leaf_np[g, k] and has_children[lab] and depth + 1 < self.config.max_depth:
                     next_frontier.append((child, g * n + int(k), lab))
@@ -318,7 +342,7 @@ class StructureNetVAE(nn.Module):
             idx_a = torch.tensor([p[1] * n + p[2] for p in pending], device=self.device)
             idx_b = torch.tensor([p[1] * n + p[3] for p in pending], device=self.device)
             types = torch.tensor([p[6] for p in pending], device=self.device)
-            flat = boxes.reshape(-1, 10)
+            flat = self.relation_boxes(boxes.reshape(-1, boxes.shape[-1]))
             params = relation_params(flat[idx_a], flat[idx_b], types, self.cube)
             for (part, _, _, _, ia, ib, t), (prm, dist) in zip(pending, params, strict=True):
                 part.edges.append(Edge(ia, ib, EDGE_TYPES[t], prm, dist))
