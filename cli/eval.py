@@ -53,7 +53,10 @@ def _model_errors():
 @click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
               help="Dataset root (default: the one RUN was trained on).")  # fmt: skip
 @click.option("--all-shapes", is_flag=True, help="Full split list, not the clean subset.")
-@click.option("--points", default=2048, show_default=True, help="Points a generated shape.")
+@click.option(
+    "--points", default=2048, show_default=True,
+    help="Points sampled on every shape for the generation metrics.",
+)  # fmt: skip
 @click.option("--seed", default=0, show_default=True, help="Latent and point-sampling seed.")
 @click.option("--batch-size", default=32, show_default=True)
 @click.option("--limit", type=int, default=None, help="Only the first N shapes of the split.")
