@@ -312,3 +312,31 @@ def test_write_shapes_round_trips_through_the_structurenet_reader(tmp_path):
     back = read_shape_json(tmp_path / f"{shapes[0].name}.json")
     assert [p.full_label for p in back.parts()] == [p.full_label for p in shapes[0].parts()]
     assert (tmp_path / f"{shapes[0].name}.ply").is_file()
+
+
+def test_train_cli_options_reach_the_saved_config(dataset, tmp_path):
+    out = tmp_path / "ae"
+    result = CliRunner().invoke(
+        cli, ["train", str(dataset), "--category", "Chair", "--out", str(out), "--epochs", "1",
+              "--feature-size", "16", "--latent-size", "8", "--non-variational", "--weight",
+              "box=5", "--batch-size", "4", "--lr", "0.002", "--no-progress", "--device", "cpu"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    config = json.loads((out / "config.json").read_text())
+    assert config["model"]["variational"] is False and config["model"]["latent"] == 8
+    assert config["train"]["weights"]["box"] == 5.0 and config["train"]["lr"] == 0.002
+    assert read_metrics(out / "metrics.csv")[0]["train_kl"] == 0.0
+    bad = CliRunner().invoke(
+        cli, ["train", str(dataset), "--category", "Chair", "--out", str(tmp_path / "x"),
+              "--weight", "colour=1"],
+    )  # fmt: skip
+    assert bad.exit_code != 0 and "colour=1" in bad.output
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA error")
+def test_asking_for_cuda_without_it_is_a_clear_error():
+    from partgraph_model.train import RunError, resolve_device
+
+    assert resolve_device("auto").type == "cpu"
+    with pytest.raises(RunError, match="CUDA is not available"):
+        resolve_device("cuda")
