@@ -36,9 +36,10 @@ def nearest_indices(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, tor
         # |x - y|^2 = |x|^2 + |y|^2 - 2xy; |x|^2 does not change the argmin over y, so it
         # is added (in place) only before the argmin over x.
         d = torch.baddbmm(y.square().sum(-1).unsqueeze(1), x, y.transpose(1, 2), alpha=-2.0)
-        a_to_b.append(d.argmin(dim=2))
+        # min(...).indices: faster than argmin on CPU (2-3x along a strided dimension).
+        a_to_b.append(d.min(dim=2).indices)
         d.add_(x.square().sum(-1).unsqueeze(2))
-        b_to_a.append(d.argmin(dim=1))
+        b_to_a.append(d.min(dim=1).indices)
     return torch.cat(a_to_b), torch.cat(b_to_a)
 
 

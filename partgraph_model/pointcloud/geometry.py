@@ -47,7 +47,7 @@ from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, fr
 GEOMETRY_KEY = "geometry"
 """``ModelConfig.extra`` key naming the part geometry (``pc``); absent for boxes."""
 
-DEFAULT_MATCH_POINTS = 256
+DEFAULT_MATCH_POINTS = 128
 """Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
 
 
@@ -411,7 +411,7 @@ def prepare_dataset(dataset: Any, root: str | os.PathLike, category: str, config
                               .num_points)
 
 
-def write_decoded_shape(shape: Shape, path: str | os.PathLike) -> Path:
+def write_decoded_shape(path: str | os.PathLike, shape: Shape) -> Path:
     """Write a decoded shape's StructureNet JSON at ``path``: with ``geo`` per node when its
     parts carry clouds (point-cloud model), else the plain box JSON."""
     from partgraph.io.atomic import write_text_atomic
@@ -420,3 +420,62 @@ def write_decoded_shape(shape: Shape, path: str | os.PathLike) -> Path:
     if shape.root.points is None:
         return write_shape_json(path, shape)
     return write_text_atomic(path, write_points_json(shape))
+
+
+def pc_model_from_part_run(
+    part_run: str | os.PathLike, semantics: Semantics, **kwargs: Any
+) -> PointCloudVAE:
+    """A new point-cloud VAE whose part encoder (frozen) and decoder come from the
+    ``pretrain-parts`` run (folder or checkpoint) ``part_run``. ``kwargs``: the
+    ``ModelConfig`` sizes and :func:`pc_model_config`'s point-cloud options."""
+    from partgraph_model.pointcloud.pretrain import load_part_autoencoder
+
+    part_ae = load_part_autoencoder(part_run)
+    return make_pointcloud_model(pc_model_config(semantics, part_ae, **kwargs), part_ae)
+
+
+GEOMETRIES = ("box", "pc")
+
+
+def build_train_model(cfg: Any, semantics: Semantics) -> PointCloudVAE:
+    """The new model of a ``partgraph train`` run whose ``cfg.geometry`` is not ``box``
+    (``cfg``: a ``TrainConfig``); ValueError for an unknown geometry or no part encoder."""
+    if cfg.geometry != "pc":
+        raise ValueError(f"unknown geometry {cfg.geometry!r}; expected one of {GEOMETRIES}")
+    if not cfg.part_encoder:
+        raise ValueError("--geometry pc needs --part-encoder RUN (a pretrain-parts run)")
+    return pc_model_from_part_run(
+        cfg.part_encoder,
+        semantics,
+        feature=cfg.feature,
+        hidden=cfg.hidden,
+        latent=cfg.latent,
+        variational=cfg.variational,
+        max_depth=cfg.max_depth,
+        match_points=cfg.pc_match_points,
+        loss_points=cfg.pc_loss_points,
+        freeze_decoder=cfg.freeze_part_decoder,
+    )
+
+
+def with_dataset_points(model: StructureNetVAE, shape: Shape, json_path: str | os.PathLike):
+    """For a point-cloud model, attach to ``shape`` (read from ``json_path``, a dataset's
+    ``<cat>_hier/<id>.json``) the clouds of ``<cat>_geo/<id>.npz``; a box model gets the
+    shape unchanged. PointCloudDataError when the npz is missing or does not fit."""
+    if not is_pointcloud_config(model.config.extra):
+        return shape
+    from partgraph.io.structurenet import attach_points
+
+    json_path = Path(json_path)
+    folder = json_path.parent
+    npz = folder.parent / f"{folder.name.removesuffix('_hier')}_geo" / f"{json_path.stem}.npz"
+    if not folder.name.endswith("_hier") or not npz.is_file():
+        raise PointCloudDataError(
+            f"shape {shape.name}: a point-cloud model needs the part clouds; no {npz}"
+            " (give a hierarchy file inside a dataset's <cat>_hier folder)"
+        )
+    try:
+        attach_points(shape, read_points_npz(npz))
+    except StructureNetFormatError as exc:
+        raise PointCloudDataError(str(exc)) from None
+    return shape
