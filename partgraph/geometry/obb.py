@@ -9,15 +9,22 @@ the vertex mean):
 
 1. candidates: for every distinct hull face normal, the box with one face flush to
    that hull face and the exact minimum-area rectangle in the orthogonal plane
-   (a side of that rectangle is collinear with a silhouette edge of the hull);
-   plus the principal-axes frame;
-2. local search: a batched pattern search over rotations (26 directions, halving
-   step) from the best few candidates, then an exact 2-D re-fit about each box
-   axis in turn, repeated while the volume drops;
-3. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
+   (a side of that rectangle is collinear with a silhouette edge of the hull). If
+   the best of them has the hull's own volume the part is a box and that is the
+   optimum; otherwise the principal-axes frame and the best frames of a fixed
+   global grid of 600 rotations are added as starts (the regular tetrahedron's
+   optimum, its circumscribing cube, is flush with no hull face);
+2. local search: a pattern search over rotations (26 directions, the step halved
+   on failure and doubled on success), batched over all starts (coarse), then
+   over the best two (fine);
+3. polish: exact 2-D re-fits about each box axis while the volume drops; if no box
+   face is then flush with a hull face, a 1-D search along O'Rourke's edge-flush
+   families (two adjacent box faces each holding a hull edge) and a pattern pass in
+   a skewed frame follow the ridges the axis-aligned pattern stalls on;
+4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
    reduced hull (the extreme vertices in a fixed set of directions) and the result
-   is polished and re-fitted on the full hull, so containment never depends on the
-   reduction.
+   is polished on the full hull; the extents always come from the full hull, so
+   containment never depends on the search.
 
 Canonical frame (the same vertices always give the same 12 floats):
 
@@ -58,12 +65,13 @@ _STARTS = 2  # face-flush candidates refined by the local search
 _GRID_SIZE = 600  # global rotation grid evaluated for extra starts
 _GRID_STARTS = 2
 _RIDGE_ROUNDS = 2
+_FLUSH_TOL = 5e-4  # an edge this close (relative) to a box face counts as in it
 _FINE_STARTS = 2  # coarse results refined by the fine pattern search
 _SKEW_LEVEL = 6  # first level of the skewed-frame pass
 _GRID_SEPARATION = 0.3  # radians between grid starts
 _STEP0 = 0.1  # first pattern-search step, radians; level k uses _STEP0 / 2**k
 _COARSE_LEVEL = 3  # coarse search stops below 0.1 / 8 rad; the fine search starts there
-_FINE_LEVEL = 12  # fine search stops below 0.1 / 2**12 ~ 2.4e-5 rad
+_FINE_LEVEL = 10  # fine search stops below 0.1 / 2**10 ~ 1e-4 rad (exact re-fits follow)
 
 
 # ---------------------------------------------------------------------------
@@ -290,6 +298,7 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
     best = _descend(search, rotations[int(np.argmin(volumes))])
     if search is not full:
+        best, _ = _pattern_search(full.points, best, _COARSE_LEVEL + 3)
         best = _descend(full, best)
     return best
 
@@ -321,7 +330,7 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
     (it is flush with a hull face)."""
     local = data.points @ rotation
     lo, hi = local.min(axis=0), local.max(axis=0)
-    tol = 1e-4 * float((hi - lo).max())  # nearly flush: the search stops at ~1e-5 rad
+    tol = _FLUSH_TOL * float((hi - lo).max())
     out = []
     for a in range(3):
         dirs = []
@@ -332,7 +341,7 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
             if len(vec) == 0:
                 continue
             vec = vec / np.linalg.norm(vec, axis=1)[:, None]
-            if np.any(np.linalg.norm(np.cross(vec, vec[0]), axis=1) > 1e-6):
+            if np.any(np.linalg.norm(_cross(vec, vec[0]), axis=1) > 1e-6):
                 return None
             dirs.append(vec[0])
         out.append(np.array(dirs).reshape(-1, 3))
@@ -366,10 +375,10 @@ def _edge_family_search(
     for _ in range(5):
         theta = center[:, None] + width * grid  # (B, G)
         na = np.cos(theta)[..., None] * p[:, None] + np.sin(theta)[..., None] * q[:, None]
-        nb = np.cross(na, eb[:, None])
+        nb = _cross(na, eb[:, None])
         norm = np.linalg.norm(nb, axis=-1, keepdims=True)
         nb = nb / np.where(norm > 1e-12, norm, 1.0)
-        frames = np.stack([na, nb, np.cross(na, nb)], axis=-1)  # (B, G, 3, 3)
+        frames = np.stack([na, nb, _cross(na, nb)], axis=-1)  # (B, G, 3, 3)
         vols = _volumes(points, frames.reshape(-1, 3, 3)).reshape(theta.shape)
         vols[(norm[..., 0] <= 1e-12)] = np.inf
         pick = np.argmin(vols, axis=1)
@@ -445,8 +454,12 @@ def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
     flip = np.where(normals[np.arange(len(normals)), np.argmax(np.abs(normals), axis=1)] < 0)
     canon = normals.copy()
     canon[flip] *= -1
-    _, first = np.unique(np.round(canon, 9), axis=0, return_index=True)
-    axes = canon[np.sort(first)]
+    # Dedupe (qhull splits a flat facet into triangles): sort rounded rows, keep the
+    # first of each run, in original order.
+    key = np.round(canon, 9)
+    order = np.lexsort(key.T[::-1])
+    new_run = np.r_[True, np.any(key[order][1:] != key[order][:-1], axis=1)]
+    axes = canon[np.sort(order[new_run])]
     rotations, volumes = _best_rectangles(data, axes)
     # Different flush faces often give the same box: keep distinct volumes only.
     chosen: list[int] = []
@@ -474,7 +487,7 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
     ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
     u = vec[ok] / length[ok, None]
     k = k[ok]
-    w = np.cross(axes[k], u)
+    w = _cross(axes[k], u)
     height = _spans(data.points, axes)
     area = np.empty(len(k))
     chunk = max(1, 2_000_000 // max(1, len(data.points)))
@@ -492,6 +505,13 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
         rotations[kk] = np.stack([u[first], w[first], axes[kk]], axis=2)
         volumes[kk] = volume[first]
     return rotations, volumes
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (..., 3) arrays (np.cross is slow on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -538,7 +558,7 @@ def _pattern_search(
     points: np.ndarray,
     rotation: np.ndarray,
     level: int,
-    stop: int = _FINE_LEVEL,
+    stop: int | None = None,
     skew: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Local descent over rotations from one start (see :func:`_pattern_search_many`)."""
@@ -550,7 +570,7 @@ def _pattern_search_many(
     points: np.ndarray,
     rotations: np.ndarray,
     level: int,
-    stop: int = _FINE_LEVEL,
+    stop: int | None = None,
     skew: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Local descent over rotations from S starts at once (S, 3, 3): each start
@@ -559,6 +579,7 @@ def _pattern_search_many(
     and halves its step when none does, until the level passes ``stop``. Returns
     rotations (S, 3, 3) and volumes (S,). Batching the starts shares the
     per-iteration overhead."""
+    stop = _FINE_LEVEL if stop is None else stop
     table = _STEP_TABLE if skew is None else skew @ _STEP_TABLE @ skew.T
     rotations = np.array(rotations, dtype=np.float64)
     volumes = _volumes(points, rotations)
