@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -74,78 +75,98 @@ def _failure_reason(error: dict[str, Any]) -> str:
     return f"{error['stage']}: {error['type']}:{node} {error['reason']}"
 
 
-def _finalize_category(
-    out: Path, category: str, entries: list[ShapeEntry], splits: str | None, max_children: int
-) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
-    """(category stats, report lines, build records) of one category."""
-    shapes: dict[str, Shape] = {}
-    records: list[dict[str, Any]] = []
-    failed: Counter[str] = Counter()
-    report_failed: dict[str, dict[str, Any]] = {}
+@dataclass
+class _OnDisk:
+    """What the files say about one category's shapes."""
+
+    shapes: dict[str, Shape] = field(default_factory=dict)
+    failures: dict[str, dict[str, Any]] = field(default_factory=dict)  # anno_id -> report line
+    failed_by_reason: Counter[str] = field(default_factory=Counter)
+    notes: dict[str, list[str]] = field(default_factory=dict)
+    records: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _read_written(out: Path, category: str, entry: ShapeEntry, disk: _OnDisk) -> None:
+    json_path, npz_path = shape_paths(out, category, entry.anno_id)
+    try:
+        if not npz_path.is_file():
+            raise StructureNetFormatError(f"{npz_path.name} is missing")
+        disk.shapes[entry.anno_id] = read_shape_json(json_path, category)
+    except StructureNetFormatError as exc:
+        disk.failed_by_reason["unreadable output"] += 1
+        disk.failures[entry.anno_id] = _report_line(entry, "failed", reasons=[f"output: {exc}"],
+                                                    notes=[])
+
+
+def _read_category(out: Path, category: str, entries: list[ShapeEntry]) -> _OnDisk:
+    """Written shapes (their JSON exists), failures (their record says so) and notes."""
+    disk = _OnDisk()
     for entry in entries:
         record = read_record(out, category, entry.anno_id)
-        json_path, npz_path = shape_paths(out, category, entry.anno_id)
-        if json_path.is_file():
-            try:
-                if not npz_path.is_file():
-                    raise StructureNetFormatError(f"{npz_path.name} is missing")
-                shapes[entry.anno_id] = read_shape_json(json_path, category)
-            except StructureNetFormatError as exc:
-                failed["unreadable output"] += 1
-                report_failed[entry.anno_id] = _report_line(
-                    entry, "failed", reasons=[f"output: {exc}"], notes=[]
-                )
-        elif record is not None and record.get("status") == "failed":
-            failed[record["error"]["type"]] += 1
-            report_failed[entry.anno_id] = _report_line(
-                entry, "failed", reasons=[_failure_reason(record["error"])],
-                notes=record.get("notes", []),
-            )
         if record is not None:
-            records.append(record)
+            disk.records.append(record)
+            disk.notes[entry.anno_id] = record.get("notes", [])
+        if shape_paths(out, category, entry.anno_id)[0].is_file():
+            _read_written(out, category, entry, disk)
+        elif record is not None and record.get("status") == "failed":
+            disk.failed_by_reason[record["error"]["type"]] += 1
+            disk.failures[entry.anno_id] = _report_line(
+                entry, "failed", reasons=[_failure_reason(record["error"])],
+                notes=record.get("notes", []))
+    return disk
 
-    vocabulary = semantics_for(category, shapes.values())
-    write_semantics(hier_dir(out, category) / SEMANTICS_FILE, vocabulary)
-    report: list[dict[str, Any]] = []
+
+def _flag(
+    disk: _OnDisk, entries: list[ShapeEntry], vocabulary: Semantics, max_children: int
+) -> tuple[set[str], list[dict[str, Any]], Counter[str]]:
+    """(clean anno_ids, report lines in entry order, shapes flagged per kind)."""
     clean: set[str] = set()
-    flag_kinds: Counter[str] = Counter()
+    report: list[dict[str, Any]] = []
+    kinds: Counter[str] = Counter()
     for entry in entries:
-        if entry.anno_id in report_failed:
-            report.append(report_failed[entry.anno_id])
+        if entry.anno_id in disk.failures:
+            report.append(disk.failures[entry.anno_id])
+        if entry.anno_id not in disk.shapes:
             continue
-        shape = shapes.get(entry.anno_id)
-        if shape is None:
-            continue
-        reasons = clean_reasons(shape, vocabulary, max_children)
-        record = read_record(out, category, entry.anno_id) or {}
-        notes = record.get("notes", [])
+        reasons = clean_reasons(disk.shapes[entry.anno_id], vocabulary, max_children)
+        notes = disk.notes.get(entry.anno_id, [])
+        kinds.update({_flag_kind(reason) for reason in reasons})
         if not reasons:
             clean.add(entry.anno_id)
-        for reason in reasons:
-            flag_kinds[_flag_kind(reason)] += 1
         if reasons or notes:
             status = "flagged" if reasons else "noted"
             report.append(_report_line(entry, status, reasons=reasons, notes=notes))
+    return clean, report, kinds
 
-    written = list(shapes)
-    split_summary = write_splits(out, category, written, clean, splits)
-    labels = Counter(p.full_label for s in shapes.values() for p in s.parts())
+
+def _finalize_category(
+    out: Path, category: str, entries: list[ShapeEntry], splits: str | None, max_children: int
+) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
+    """(category stats, report lines, build records) of one category; writes its split
+    lists and semantics file."""
+    disk = _read_category(out, category, entries)
+    vocabulary = semantics_for(category, disk.shapes.values())
+    write_semantics(hier_dir(out, category) / SEMANTICS_FILE, vocabulary)
+    clean, report, kinds = _flag(disk, entries, vocabulary, max_children)
+    written = list(disk.shapes)
+    failed = sum(disk.failed_by_reason.values())
+    labels = Counter(p.full_label for s in disk.shapes.values() for p in s.parts())
     stats = {
         "found": len(entries),
         "written": len(written),
         "clean": len(clean),
         "flagged": len(written) - len(clean),
-        "failed": sum(failed.values()),
-        "pending": len(entries) - len(written) - sum(failed.values()),
-        "failed_by_reason": dict(sorted(failed.items())),
-        "flags_by_kind": dict(sorted(flag_kinds.items())),
-        "all": _averages(list(shapes.values())),
-        "clean_subset": _averages([shapes[a] for a in written if a in clean]),
+        "failed": failed,
+        "pending": len(entries) - len(written) - failed,
+        "failed_by_reason": dict(sorted(disk.failed_by_reason.items())),
+        "flagged_by_kind": dict(sorted(kinds.items())),
+        "all": _averages(list(disk.shapes.values())),
+        "clean_subset": _averages([disk.shapes[a] for a in written if a in clean]),
         "label_histogram": dict(sorted(labels.items())),
         "vocabulary_size": len(vocabulary),
-        "splits": split_summary,
+        "splits": write_splits(out, category, written, clean, splits),
     }
-    return stats, report, records
+    return stats, report, disk.records
 
 
 def _flag_kind(reason: str) -> str:
