@@ -3,6 +3,7 @@ progress output, option checks."""
 
 import io
 import json
+import os
 from collections import Counter
 
 import pytest
@@ -107,3 +108,17 @@ def test_config_rejects_bad_options(tmp_path):
         BuildConfig(tmp_path, tmp_path / "out", points=0)
     with pytest.raises(BuildConfigError, match="--splits"):
         BuildConfig(tmp_path, tmp_path / "out", splits=str(tmp_path / "missing"))
+
+
+def test_progress_draws_a_bar_with_rate_on_a_terminal():
+    pty = pytest.importorskip("pty")
+    master, slave = pty.openpty()  # a terminal of width 0, as some CI runners give
+    with open(slave, "w", closefd=True) as terminal:
+        progress = Progress(2, stream=terminal)
+        for _ in range(2):
+            progress.update({"status": "written"})
+        progress.close()
+        terminal.flush()
+        drawn = os.read(master, 65536).decode("utf-8", "replace")
+    os.close(master)
+    assert "build-dataset: 100%" in drawn and "2/2" in drawn and "shape/s" in drawn

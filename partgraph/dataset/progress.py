@@ -3,9 +3,17 @@ otherwise (logs of batch jobs), nothing with ``quiet``."""
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import Any, TextIO
+
+
+def _terminal_columns(stream: TextIO) -> int:
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        return 0
 
 
 class Progress:
@@ -21,7 +29,10 @@ class Progress:
         if not quiet and total and self.stream.isatty():
             from tqdm import tqdm
 
-            self._bar = tqdm(total=total, unit="shape", file=self.stream, dynamic_ncols=True,
+            # A pseudo-terminal of width 0 (some CI runners) would get an empty bar.
+            sized = _terminal_columns(self.stream) > 0
+            self._bar = tqdm(total=total, unit="shape", file=self.stream, dynamic_ncols=sized,
+                             ncols=None if sized else 100, nrows=None if sized else 24,
                              desc="build-dataset")
 
     def update(self, record: dict[str, Any]) -> None:
