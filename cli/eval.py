@@ -8,8 +8,9 @@ import click
 from partgraph.hierarchy import HierarchyError
 from partgraph.io.semantics import SemanticsError
 from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
+from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
 
-USER_ERRORS = (StructureNetFormatError, HierarchyError, SemanticsError)
+USER_ERRORS = (StructureNetFormatError, HierarchyError, SemanticsError, PointCloudDataError)
 
 
 class _Bars:
@@ -118,6 +119,7 @@ def interpolate_command(run, shape_a, shape_b, steps, out, part, mesh_format, de
         shapes = []
         for path in (shape_a, shape_b):
             shape = read_shape_json(path, category=model.config.category)
+            shape = with_dataset_points(model, shape, path)  # clouds for a pc model
             try:
                 check_shape(shape, model.semantics, model.config.max_children)
             except DatasetError as exc:

@@ -12,9 +12,13 @@ from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
 from partgraph_model.checkpoint import CheckpointError
 from partgraph_model.data import DatasetError
 from partgraph_model.losses import LossWeights
+from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
+from partgraph_model.pointcloud.pretrain import PartCheckpointError
 
 USER_ERRORS = (
     DatasetError,
+    PointCloudDataError,
+    PartCheckpointError,
     CheckpointError,
     SemanticsError,
     StructureNetFormatError,
@@ -74,10 +78,24 @@ def _threads(threads: int | None) -> None:
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option(
+    "--geometry", type=click.Choice(["box", "pc"]), default="box", show_default=True,
+    help="Part geometry: oriented boxes, or point clouds (needs --part-encoder).",
+)  # fmt: skip
+@click.option(
+    "--part-encoder", type=click.Path(exists=True), default=None,
+    help="pretrain-parts run (folder or checkpoint): its encoder, frozen, encodes part clouds.",
+)  # fmt: skip
+@click.option(
+    "--match-points", default=128, show_default=True,
+    help="--geometry pc: points per cloud in the matching cost.",
+)  # fmt: skip
+@click.option("--freeze-part-decoder", is_flag=True, help="--geometry pc: keep it fixed too.")
 def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every,
                   lr_decay_factor, feature_size, hidden_size, latent_size, non_variational,
                   weights, max_depth, all_shapes, seed, device, threads, resume,
-                  no_progress) -> None:  # fmt: skip
+                  no_progress, geometry, part_encoder, match_points,
+                  freeze_part_decoder) -> None:  # fmt: skip
     """Train the hierarchical graph VAE on the box geometry of DATASET."""
     from partgraph_model.train import RunError, TrainConfig, train
 
@@ -100,7 +118,13 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
         seed=seed,
         device=device,
         weights=_parse_weights(weights),
+        geometry=geometry,
+        part_encoder=None if part_encoder is None else str(part_encoder),
+        pc_match_points=match_points,
+        freeze_part_decoder=freeze_part_decoder,
     )
+    if geometry == "pc" and part_encoder is None and not resume:
+        raise click.UsageError("--geometry pc needs --part-encoder RUN (see pretrain-parts)")
     try:
         result = train(cfg, resume=resume, progress=not no_progress, log=click.echo)
     except (*USER_ERRORS, RunError) as exc:
@@ -152,6 +176,7 @@ def reconstruct_command(run, shape_json, out, mesh_format, device) -> None:
     try:
         model = load_run_model(run, resolve_device(device))
         shape = read_shape_json(shape_json, category=model.config.category)
+        shape = with_dataset_points(model, shape, shape_json)  # clouds for a pc model
         (recon,) = reconstruct(model, [shape])
         write_shapes([recon], out, mesh_format, preview=False)
         render_preview(

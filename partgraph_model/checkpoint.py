@@ -85,8 +85,10 @@ def model_from_checkpoint(
 ) -> StructureNetVAE:
     """Rebuild the model of a loaded checkpoint (weights must match its config)."""
     try:
+        from partgraph_model.pointcloud.geometry import build_model
+
         config = ModelConfig.from_dict(json.loads(payload["config"]))
-        model = StructureNetVAE(config)
+        model = build_model(config)  # box or point-cloud parts, as the config says
         model.load_state_dict(payload["model"])
     except (ValueError, TypeError, KeyError, RuntimeError) as exc:
         raise CheckpointError(

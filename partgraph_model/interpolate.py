@@ -29,9 +29,9 @@ from torch import Tensor
 
 from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Part, Shape
-from partgraph.io.structurenet import write_shape_json
 from partgraph_model.data import collate
 from partgraph_model.model import StructureNetVAE
+from partgraph_model.pointcloud.geometry import write_decoded_shape
 
 
 class InterpolationError(ValueError):
@@ -151,7 +151,7 @@ def interpolate(
     out.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
     for shape in shapes:
-        files.append(write_shape_json(out / f"{shape.anno_id}.json", shape))
+        files.append(write_decoded_shape(out / f"{shape.anno_id}.json", shape))
         if any(p.box is not None for p in shape.leaves()):
             files.extend(export_shape(shape, out / f"{shape.anno_id}.{mesh_format}"))
     what = f"{part} of " if part else ""

@@ -16,10 +16,10 @@ import torch
 
 from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Shape
-from partgraph.io.structurenet import write_shape_json
 from partgraph_model.checkpoint import CheckpointError, load_model
 from partgraph_model.data import DatasetError, check_shape
 from partgraph_model.model import StructureNetVAE
+from partgraph_model.pointcloud.geometry import write_decoded_shape
 from partgraph_model.train import BEST, LAST
 
 PREVIEW_FILE = "preview.png"
@@ -75,7 +75,7 @@ def write_shapes(
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for shape in shapes:
-        written.append(write_shape_json(out / f"{shape.name}.json", shape))
+        written.append(write_decoded_shape(out / f"{shape.name}.json", shape))
         written += export_shape(shape, out / f"{shape.name}.{mesh_format.lstrip('.')}")
     if preview and shapes:
         written.append(render_preview(list(shapes), out / PREVIEW_FILE))

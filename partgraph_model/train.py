@@ -70,6 +70,13 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     weights: dict = field(default_factory=lambda: LossWeights().to_dict())
+    # Part geometry: "box", or "pc" (point clouds, partgraph_model.pointcloud) with the
+    # pretrain-parts run whose frozen encoder encodes the part clouds.
+    geometry: str = "box"
+    part_encoder: str | None = None
+    pc_match_points: int = 128
+    pc_loss_points: int | None = None
+    freeze_part_decoder: bool = False
 
     def loss_weights(self) -> LossWeights:
         unknown = set(self.weights) - set(LossWeights.names())
@@ -187,7 +194,12 @@ def _build(cfg: TrainConfig, semantics, device: torch.device):
         variational=cfg.variational,
         max_depth=cfg.max_depth,
     )
-    model = StructureNetVAE(model_cfg).to(device)
+    if cfg.geometry != "box":
+        from partgraph_model.pointcloud.geometry import build_train_model
+
+        model = build_train_model(cfg, semantics).to(device)
+    else:
+        model = StructureNetVAE(model_cfg).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(
         optimizer, step_size=max(1, cfg.lr_decay_every), gamma=cfg.lr_decay_factor
@@ -238,6 +250,11 @@ def train(
     )
 
     model, optimizer, scheduler = _build(cfg, semantics, device)
+    if cfg.geometry != "box":  # the parts are the npz clouds
+        from partgraph_model.pointcloud.geometry import prepare_dataset
+
+        train_data = prepare_dataset(train_data, cfg.dataset, cfg.category, model.config)
+        val_data = prepare_dataset(val_data, cfg.dataset, cfg.category, model.config)
     start, best, rows = 0, math.inf, []
     if resume:
         payload = load_checkpoint(out / LAST)
