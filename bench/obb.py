@@ -14,6 +14,7 @@ Distances, on every pair of siblings: exact ``surface_distance`` against the
 minimum distance between two 1000-point samples (scipy cKDTree), as StructureNet's
 detector did. Errors are in units of the pair's mean bounding-sphere radius; a
 flip is a pair on the other side of the adjacency threshold (0.05 mean radius).
+Point-surface distances: ours and trimesh's closest_point against brute force.
 
 BLAS is pinned to one thread so per-node times are not dominated by thread
 start-up on small matrices (the dataset builder runs one node per worker).
@@ -41,7 +42,12 @@ from scipy.spatial import ConvexHull, cKDTree  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from partgraph.geometry import obb  # noqa: E402
-from partgraph.geometry.distance import bounding_sphere, pairwise_surface_distances  # noqa: E402
+from partgraph.geometry.distance import (  # noqa: E402
+    bounding_sphere,
+    pairwise_surface_distances,
+    point_surface_distance,
+    point_triangle_distance,
+)
 from partgraph.geometry.mesh import clean_mesh  # noqa: E402
 from partgraph.geometry.sampling import sample_surface  # noqa: E402
 from partgraph.io.partnet import find_shape_folders, read_partnet_shape  # noqa: E402
@@ -190,6 +196,43 @@ def bench_distances(shapes, repeat: int) -> None:
     print(f"(min sampled - exact error {err.min():.2e}; flips at threshold 0.05 mean radius)")
 
 
+def _brute_point_distance(points: np.ndarray, mesh) -> np.ndarray:
+    """Exact reference: float64 distance to every triangle, minimum per point."""
+    tris = mesh.vertices[mesh.faces]
+    out = np.full(len(points), np.inf)
+    chunk = max(1, 2_000_000 // len(tris))
+    for s in range(0, len(points), chunk):
+        p = points[s : s + chunk]
+        pp = np.repeat(p, len(tris), axis=0)
+        tt = np.tile(tris, (len(p), 1, 1))
+        out[s : s + chunk] = point_triangle_distance(pp, tt).reshape(len(p), -1).min(axis=1)
+    return out
+
+
+def bench_point_distances(shapes, repeat: int) -> None:
+    """point_surface_distance (Open3D closest triangle, float64 re-measure) and
+    trimesh.proximity.closest_point against brute force, 1000 jittered samples
+    near every leaf."""
+    rows = []
+    for shape in shapes:
+        for k, leaf in enumerate(shape.leaves()):
+            mesh = clean_mesh(leaf.subtree_mesh())
+            if mesh.is_empty:
+                continue
+            rng = np.random.default_rng(k)
+            pts = sample_surface(mesh, 1000, seed=rng) + rng.normal(scale=0.02, size=(1000, 3))
+            exact = _brute_point_distance(pts, mesh)
+            ours_d, t_ours = _timed(lambda p, m=mesh: point_surface_distance(p, m), pts, repeat)
+            tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+            ref, t_ref = _timed(lambda p, t=tm: trimesh.proximity.closest_point(t, p)[1], pts, 1)
+            rows.append((np.abs(ours_d - exact).max(), np.abs(ref - exact).max(), t_ours, t_ref))
+    a = np.array(rows)
+    print(f"\nPoint-surface distance: {len(a)} leaves x 1000 points, error vs brute force")
+    print(f"{'method':<28} {'max |err|':>11} {'ms/leaf med':>12}")
+    for name, col in (("partgraph (Open3D + fp64)", 0), ("trimesh closest_point", 1)):
+        print(f"{name:<28} {a[:, col].max():>11.2e} {np.median(a[:, col + 2]) * 1e3:>12.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fixtures", type=Path, default=ROOT / "fixtures" / "partnet")
@@ -200,6 +243,7 @@ def main() -> None:
     shapes = load_shapes(args.fixtures, args.sample)
     bench_boxes(shapes, args.repeat)
     bench_distances(shapes, args.repeat)
+    bench_point_distances(shapes, args.repeat)
 
 
 if __name__ == "__main__":
