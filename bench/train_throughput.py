@@ -10,7 +10,12 @@ Data: ``--source fixtures`` (default) generates procedural fixture chairs and bu
 StructureNet dataset from them with ``partgraph.dataset.build_dataset``; ``--source
 synthetic`` uses ``partgraph_model.synthetic`` random hierarchies (no mesh processing).
 
+``--geometry pc`` times the point-cloud model (``partgraph_model.pointcloud``: frozen
+PointNet part encoder, 1000-point part decoder, chamfer losses) against the box model,
+both batched, on the same shapes and their npz clouds.
+
     .venv/bin/python bench/train_throughput.py [--feature 256] [--batch 32] [--threads 2]
+    .venv/bin/python bench/train_throughput.py --geometry pc [--loss-points N]
 """
 
 from __future__ import annotations
@@ -88,14 +93,17 @@ def child(args) -> None:
     config = ModelConfig.from_semantics(
         semantics, feature=args.feature, hidden=args.feature, latent=args.feature
     )
-    model = StructureNetVAE(config).to(device)
+    model = StructureNetVAE(config)
+    data = ShapeDataset(shapes, semantics)
+    if args.child == "pc-batched":
+        model, data = pc_model_and_data(args, semantics, data)
+    model = model.to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
     weights = LossWeights()
-    data = ShapeDataset(shapes, semantics)
     collate_s = []
 
     def step() -> float:
-        if args.child == "batched":
+        if args.child in ("batched", "pc-batched"):
             t = time.perf_counter()
             batch = data.batch(range(len(shapes))).to(device)
             collate_s.append(time.perf_counter() - t)
@@ -133,6 +141,49 @@ def child(args) -> None:
     }))  # fmt: skip
 
 
+def pc_model_and_data(args, semantics, data):
+    """``--geometry pc``: the point-cloud VAE (part autoencoder of the same feature size,
+    random weights: throughput does not depend on them) and the dataset with npz clouds."""
+    from partgraph_model.pointcloud.geometry import (
+        make_pointcloud_model,
+        pc_model_config,
+        pointcloud_dataset,
+    )
+    from partgraph_model.pointcloud.part_ae import NUM_POINTS, PartAEConfig, PartAutoencoder
+
+    part_ae = PartAutoencoder(PartAEConfig(feat_size=args.feature, num_points=NUM_POINTS))
+    config = pc_model_config(
+        semantics, part_ae, hidden=args.feature, latent=args.feature,
+        match_points=args.match_points, loss_points=args.loss_points,
+    )  # fmt: skip
+    model = make_pointcloud_model(config, part_ae)
+    return model, pointcloud_dataset(data, args.root, "Chair", NUM_POINTS)
+
+
+def report_pc(args, results: dict, description: str, skipped: int) -> None:
+    """Table of the point-cloud model against the box model, both batched, same shapes."""
+    pc, box = results["pc-batched"], results["batched"]
+    print(f"data: {description}; {skipped} not trainable; batch {args.batch} "
+          f"(mean {pc['parts']:.1f} parts, {pc['edges']:.1f} edges, depth {pc['depth']:.2f})")
+    loss_points = args.loss_points or 1000
+    print(f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
+          f"{os.cpu_count()} cores; {args.steps} timed steps each; point clouds: 1000 points a "
+          f"part, chamfer loss on {loss_points}, matching cost on {args.match_points}")
+    print()
+    gpu_head = " GPU peak MB |" if args.device != "cpu" else ""
+    print("| geometry | s / step | shapes / s | vs box | CPU s / step | load avg | peak RSS MB |"
+          + gpu_head)
+    print("|---|---|---|---|---|---|---|" + ("---|" if args.device != "cpu" else ""))
+    for name, res in (("pc (batched)", pc), ("box (batched)", box)):
+        gpu = f" {res['gpu_peak_mb']:.0f} |" if args.device != "cpu" else ""
+        print(f"| {name} | {res['step_s']:.3f} | {res['shapes_per_s']:.2f} |"
+              f" {res['shapes_per_s'] / box['shapes_per_s']:.2f}x | {res['cpu_s']:.3f} |"
+              f" {res['load']:.1f} | {res['peak_rss_mb']:.0f} |{gpu}")
+    print()
+    print(f"pc: {pc['shapes_per_s']:.2f} shapes/s; collate {1000 * pc['collate_s']:.0f} ms of "
+          f"{1000 * pc['step_s']:.0f} ms a step")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", choices=["fixtures", "synthetic"], default="fixtures")
@@ -144,7 +195,14 @@ def main() -> None:
     parser.add_argument("--reference-steps", type=int, default=1, help="timed per-shape steps")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--root", help=argparse.SUPPRESS)
-    parser.add_argument("--child", choices=["batched", "per-shape"], help=argparse.SUPPRESS)
+    parser.add_argument("--geometry", choices=["box", "pc"], default="box",
+                        help="pc: the point-cloud model (against box, both batched)")
+    parser.add_argument("--match-points", type=int, default=128,
+                        help="pc: points per cloud in the matching cost")
+    parser.add_argument("--loss-points", type=int, default=None,
+                        help="pc: points per cloud in the chamfer loss (default all)")
+    parser.add_argument("--child", choices=["batched", "per-shape", "pc-batched"],
+                        help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         child(args)
@@ -154,14 +212,24 @@ def main() -> None:
         root, description = build_source(args.source, args.count, Path(tmp))
         shapes, _, skipped = load_trainable(root, args.batch)
         results = {}
-        for mode, steps in (("batched", args.steps), ("per-shape", args.reference_steps)):
+        modes = (("batched", args.steps), ("per-shape", args.reference_steps))
+        if args.geometry == "pc":
+            if args.source != "fixtures":
+                raise SystemExit("--geometry pc needs --source fixtures (npz part clouds)")
+            modes = (("pc-batched", args.steps), ("batched", args.steps))
+        for mode, steps in modes:
             cmd = [sys.executable, __file__, "--root", str(root), "--child", mode,
                    "--batch", str(args.batch), "--feature", str(args.feature),
                    "--threads", str(args.threads), "--steps", str(steps),
-                   "--device", args.device]  # fmt: skip
+                   "--device", args.device, "--match-points", str(args.match_points)]  # fmt: skip
+            if args.loss_points:
+                cmd += ["--loss-points", str(args.loss_points)]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             results[mode] = json.loads(out.strip().splitlines()[-1])
 
+    if args.geometry == "pc":
+        report_pc(args, results, description, skipped)
+        return
     b, r = results["batched"], results["per-shape"]
     print(f"data: {description}; {skipped} not trainable; batch {args.batch} "
           f"(mean {b['parts']:.1f} parts, {b['edges']:.1f} edges, depth {b['depth']:.2f})")
