@@ -40,6 +40,30 @@ def dataset(tmp_path_factory):
                             num_points=POINTS)
 
 
+@pytest.fixture(scope="module")
+def fixture_dataset(tmp_path_factory):
+    """Part clouds of procedural fixture chairs (partgraph.fixtures meshes, sampled with
+    partgraph.geometry.sampling), written in the StructureNet layout; no boxes needed."""
+    from partgraph.fixtures.generate import generate
+    from partgraph.geometry.sampling import sample_shape
+    from partgraph.io.partnet import read_partnet_shape
+    from partgraph.io.structurenet import write_shape, write_split_list
+
+    tmp = tmp_path_factory.mktemp("fixtures")
+    root = tmp / "dataset"
+    names = []
+    for folder in generate(tmp / "partnet", 3, seed=0, categories=["Chair"]):
+        shape = read_partnet_shape(folder)
+        for part, points in zip(shape.parts(), sample_shape(shape, POINTS, 0), strict=True):
+            part.points = points
+        write_shape(root, "Chair", shape)
+        names.append(shape.anno_id)
+    for clean in (True, False):
+        write_split_list(split_list_path(root, "Chair", "train", clean), names[:2])
+        write_split_list(split_list_path(root, "Chair", "val", clean), names[2:])
+    return root
+
+
 def brute_chamfer(a: np.ndarray, b: np.ndarray) -> float:
     d = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
     return float(d.min(1).mean() + d.min(0).mean())
@@ -171,12 +195,13 @@ def test_bad_data_fails_naming_the_shape(dataset, tmp_path):
 # pre-training
 
 
-def test_pretraining_reduces_chamfer_and_checkpoints_load(dataset, tmp_path):
-    run = tmp_path / "run"
+def test_pretraining_reconstructs_fixture_parts_and_checkpoints_load(fixture_dataset, tmp_path):
+    dataset, run = fixture_dataset, tmp_path / "run"
     results = pretrain(config(dataset, run, epochs=6))
     first, last = results[0].train["chamfer"], results[-1].train["chamfer"]
     assert last < 0.5 * first, (first, last)
     assert results[-1].val["chamfer"] < results[0].val["chamfer"]
+    assert results[-1].val["world_chamfer"] < results[0].val["world_chamfer"]
     assert {p.name for p in run.iterdir()} == {
         "config.json", "metrics.csv", "checkpoint_last.pt", "checkpoint_best.pt"}
     assert json.loads((run / "config.json").read_text())["model"]["feat_size"] == 16
