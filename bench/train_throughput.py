@@ -194,6 +194,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=5, help="timed batched steps")
     parser.add_argument("--reference-steps", type=int, default=1, help="timed per-shape steps")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--omp-wait-policy", default="PASSIVE",
+        help="OMP_WAIT_POLICY of the timed processes: PASSIVE keeps idle OpenMP threads from"
+        " spinning, which on a shared, oversubscribed machine is several times faster",
+    )  # fmt: skip
     parser.add_argument("--root", help=argparse.SUPPRESS)
     parser.add_argument("--geometry", choices=["box", "pc"], default="box",
                         help="pc: the point-cloud model (against box, both batched)")
@@ -224,7 +229,8 @@ def main() -> None:
                    "--device", args.device, "--match-points", str(args.match_points)]  # fmt: skip
             if args.loss_points:
                 cmd += ["--loss-points", str(args.loss_points)]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            env = {**os.environ, "OMP_WAIT_POLICY": args.omp_wait_policy}
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
             results[mode] = json.loads(out.strip().splitlines()[-1])
 
     if args.geometry == "pc":
@@ -234,8 +240,8 @@ def main() -> None:
     print(f"data: {description}; {skipped} not trainable; batch {args.batch} "
           f"(mean {b['parts']:.1f} parts, {b['edges']:.1f} edges, depth {b['depth']:.2f})")
     print(f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
-          f"{os.cpu_count()} cores; steps timed: batched {args.steps}, per-shape "
-          f"{args.reference_steps}")
+          f"{os.cpu_count()} cores, OMP_WAIT_POLICY={args.omp_wait_policy}; steps timed: "
+          f"batched {args.steps}, per-shape {args.reference_steps}")
     print()
     print("| path | s / step | shapes / s | vs per-shape | vs target | CPU s / step |"
           " load avg | peak RSS MB |" + (" GPU peak MB |" if args.device != "cpu" else ""))
