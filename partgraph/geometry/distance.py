@@ -140,7 +140,9 @@ def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
 
     Open3D's raycasting scene (float32) finds each point's closest triangle; the
     distance to that triangle is then recomputed in float64, so the result is exact
-    up to the choice between near-tied triangles (~1e-7 of the shape scale).
+    up to float32's choice between near-tied triangles: ``bench/obb.py`` measured a
+    largest error of 3.3e-6 shape units over 429k points near the fixture leaves
+    (trimesh's ``closest_point``: 3.2e-5), at about 5x trimesh's speed.
     """
     import open3d as o3d  # heavy import, only needed here
 
