@@ -37,11 +37,10 @@ from partgraph_model.metrics.reconstruction import (
     ReconstructionErrors,
     ReconstructionProtocol,
     hungarian_box_matcher,
-    reconstruction_errors,
     summarize,
 )
-from partgraph_model.metrics.sampling import sample_shapes
 from partgraph_model.model import StructureNetVAE
+from partgraph_model.pointcloud import metrics as pc_metrics
 
 METRICS_FILE = "metrics.json"
 
@@ -118,9 +117,10 @@ def evaluate_reconstruction(
     recons = reconstruct(model, shapes, batch_size, progress)
     # The training matching: the model's own unit-cube sample set.
     matcher = hungarian_box_matcher(unit_cube_samples(model.config.cube_per_side))
+    score = pc_metrics.reconstruction_scorer(model)  # E_P on clouds for a pc model
     errors = []
     for inp, rec in zip(shapes, recons, strict=True):
-        errors.append(reconstruction_errors(inp, rec, matcher))
+        errors.append(score(inp, rec, matcher))
         progress("score", 1, len(shapes))
     return summarize(errors), errors
 
@@ -134,8 +134,9 @@ def evaluate_generation(
     """Generation metrics of ``settings.generate`` samples against ``reference``."""
     generated = generate(model, settings.generate, settings.seed, settings.batch_size, progress)
     # A decoded shape may collapse its boxes; it gets points anyway and scores badly.
-    gen_pts = sample_shapes(generated, settings.points, settings.seed, allow_degenerate=True)
-    ref_pts = sample_shapes(list(reference), settings.points, settings.seed)
+    sample = pc_metrics.shape_sampler(model)  # leaf boxes, or leaf clouds for a pc model
+    gen_pts = sample(generated, settings.points, settings.seed, allow_degenerate=True)
+    ref_pts = sample(list(reference), settings.points, settings.seed)
     total = num_pairs(len(gen_pts), len(ref_pts))
     values = generation_metrics(
         gen_pts,
@@ -184,7 +185,8 @@ def evaluate(
         "reconstruction": {
             "metrics": summary,
             "protocol": ReconstructionProtocol(
-                extra={"matching_cube_per_side": model.config.cube_per_side}
+                extra={"matching_cube_per_side": model.config.cube_per_side},
+                **pc_metrics.protocol_fields(model),  # E_P on clouds for a pc model
             ).to_dict(),
             "paper_box_ae_chair": PAPER_BOX_AE_CHAIR,
             "per_shape": [e.to_dict() for e in errors],
@@ -291,6 +293,7 @@ def evaluate_run(
     device = resolve_device(settings.device)
     model = load_run_model(run, device)
     shapes = load_shapes(root, model.config.category, settings.split, model.semantics, clean)
+    shapes = pc_metrics.attach_model_points(model, shapes, root)  # clouds for a pc model
     if settings.limit is not None:
         shapes = shapes[: settings.limit]
     settings = EvalSettings(**{**asdict(settings), "device": str(device)})

@@ -188,6 +188,13 @@ def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
         assert (tmp_path / "samples" / f"{name}_points.ply").is_file()
     assert (tmp_path / "samples" / "preview.png").is_file()
 
+    run("eval", tmp_path / "run", "--split", "val", "--generate", 2, "--points", 64,
+        "--device", "cpu", "--no-progress")
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert np.isfinite(metrics["reconstruction"]["metrics"]["E_P"])
+    assert "clouds" in metrics["reconstruction"]["protocol"]["geometry"]
+    assert "mmd_cd" in metrics["generation"]["metrics"]
+
     hier = root / "chair_hier"
     run("interpolate", tmp_path / "run", hier / "1000.json", hier / "1001.json", "--steps", 2,
         "--out", tmp_path / "interp", "--device", "cpu")

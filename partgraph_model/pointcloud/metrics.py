@@ -1,0 +1,148 @@
+"""Evaluation of point-cloud models: ``partgraph eval`` on a ``--geometry pc`` run.
+
+The box metrics (:mod:`partgraph_model.metrics`) apply unchanged to everything that is
+structure (matching, E_H, E_R) and to the structure consistency of the boxes of the
+decoded clouds (E_rc, E_gc, on :func:`~.geometry.cloud_boxes`). What changes is the
+geometry:
+
+* ``E_P``: mean over matched node pairs (every level, root included) of the non-squared
+  chamfer between the two nodes' clouds, ``(mean_a min_b |a - b| + mean_b min_a |a - b|)
+  / 2`` (the metrics' convention), instead of between box samples;
+* generation metrics compare samples of the leaf clouds: a sample picks a leaf with
+  probability proportional to the surface area of the leaf's box (each cloud is uniform
+  on its own part, so this makes the union about uniform on the shape), then one of that
+  leaf's points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from partgraph.hierarchy import Shape
+from partgraph.io.structurenet import (
+    StructureNetFormatError,
+    attach_points,
+    geo_dir,
+    read_points_npz,
+)
+from partgraph_model.pointcloud.chamfer import nearest_indices
+from partgraph_model.pointcloud.geometry import PointCloudDataError, is_pointcloud_config
+
+PROTOCOL = (
+    "point clouds: E_P = mean non-squared chamfer between matched nodes' clouds;"
+    " generation metrics on leaf-cloud samples (leaf picked by its box's area)"
+)
+
+
+def is_pointcloud_model(model) -> bool:
+    return is_pointcloud_config(model.config.extra)
+
+
+def _cloud(shape: Shape, part) -> np.ndarray:
+    if part.points is None:
+        raise PointCloudDataError(f"shape {shape.name}, part {part.id} ({part.full_label}): "
+                                  "no points")
+    return np.asarray(part.points, dtype=np.float64)
+
+
+def euclidean_chamfer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Non-squared chamfer of cloud pairs (K, P, 3), (K, Q, 3) -> (K,) float64."""
+    ta, tb = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    a_to_b, b_to_a = nearest_indices(ta, tb)
+    near_b = torch.gather(tb, 1, a_to_b[..., None].expand(-1, -1, 3))
+    near_a = torch.gather(ta, 1, b_to_a[..., None].expand(-1, -1, 3))
+    forward = (ta - near_b).norm(dim=-1).mean(-1)
+    backward = (tb - near_a).norm(dim=-1).mean(-1)
+    return ((forward + backward) / 2).numpy()
+
+
+def cloud_geometry_error(inp: Shape, rec: Shape, matching: dict[int, int]) -> float:
+    """E_P on clouds: mean non-squared chamfer over the matched node pairs."""
+    in_parts, rec_parts = inp.parts(), rec.parts()
+    pairs = list(matching.items())
+    a = [_cloud(inp, in_parts[i]) for i, _ in pairs]
+    b = [_cloud(rec, rec_parts[j]) for _, j in pairs]
+    if len({x.shape for x in a}) > 1 or len({x.shape for x in b}) > 1:
+        return float(np.mean([euclidean_chamfer(x[None], y[None])[0]
+                              for x, y in zip(a, b, strict=True)]))
+    return float(euclidean_chamfer(np.stack(a), np.stack(b)).mean())
+
+
+def pc_reconstruction_errors(inp: Shape, rec: Shape, matcher=None):
+    """The box metrics' :class:`ReconstructionErrors` with E_P measured on the clouds."""
+    from partgraph_model.metrics.reconstruction import reconstruction_errors, top_down_matching
+
+    errors = reconstruction_errors(inp, rec, matcher)
+    matching = top_down_matching(inp, rec, matcher)
+    return dataclasses.replace(errors, e_p=cloud_geometry_error(inp, rec, matching))
+
+
+def sample_leaf_clouds(shape: Shape, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` points (count, 3) from the union of the leaf clouds (module docstring)."""
+    leaves = shape.leaves()
+    clouds = [_cloud(shape, leaf) for leaf in leaves]
+    area = np.array([
+        0.0 if leaf.box is None else 2 * (leaf.box.size[0] * leaf.box.size[1]
+                                          + leaf.box.size[1] * leaf.box.size[2]
+                                          + leaf.box.size[0] * leaf.box.size[2])
+        for leaf in leaves
+    ])  # fmt: skip
+    if not np.isfinite(area).all() or area.sum() <= 0:
+        area = np.ones(len(leaves))  # collapsed parts: equal shares, scored as they are
+    rng = np.random.default_rng(seed)
+    which = rng.choice(len(leaves), size=count, p=area / area.sum())
+    out = np.empty((count, 3))
+    for k, cloud in enumerate(clouds):
+        hit = np.flatnonzero(which == k)
+        out[hit] = cloud[rng.integers(0, len(cloud), size=len(hit))]
+    return out
+
+
+def sample_cloud_shapes(
+    shapes: list[Shape], count: int = 2048, seed: int = 0, allow_degenerate: bool = False
+) -> np.ndarray:
+    """(N, count, 3) float32 leaf-cloud samples of many shapes (the signature of
+    :func:`partgraph_model.metrics.sampling.sample_shapes`)."""
+    return np.stack([sample_leaf_clouds(s, count, seed) for s in shapes]).astype(np.float32)
+
+
+def reconstruction_scorer(model) -> Callable:
+    """The per-shape reconstruction scoring for ``model``'s geometry."""
+    from partgraph_model.metrics.reconstruction import reconstruction_errors
+
+    return pc_reconstruction_errors if is_pointcloud_model(model) else reconstruction_errors
+
+
+def shape_sampler(model) -> Callable:
+    """The generation-metric point sampler for ``model``'s geometry."""
+    from partgraph_model.metrics.sampling import sample_shapes
+
+    return sample_cloud_shapes if is_pointcloud_model(model) else sample_shapes
+
+
+def protocol_fields(model) -> dict[str, str]:
+    """``ReconstructionProtocol`` fields that differ for ``model``'s geometry (none for
+    boxes)."""
+    return {"geometry": PROTOCOL} if is_pointcloud_model(model) else {}
+
+
+def attach_model_points(
+    model, shapes: Sequence[Shape], root: str | os.PathLike
+) -> list[Shape]:
+    """For a point-cloud model, the dataset shapes with their npz clouds attached (needed
+    to encode them); shapes of a box model are returned as they are."""
+    shapes = list(shapes)
+    if not is_pointcloud_model(model):
+        return shapes
+    for shape in shapes:
+        path = geo_dir(root, model.config.category) / f"{shape.name}.npz"
+        try:
+            attach_points(shape, read_points_npz(path))
+        except StructureNetFormatError as exc:
+            raise PointCloudDataError(str(exc)) from None
+    return shapes
