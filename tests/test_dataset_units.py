@@ -4,6 +4,7 @@ progress output, option checks."""
 import io
 import json
 import os
+import select
 from collections import Counter
 
 import pytest
@@ -119,6 +120,13 @@ def test_progress_draws_a_bar_with_rate_on_a_terminal():
             progress.update({"status": "written"})
         progress.close()
         terminal.flush()
-        drawn = os.read(master, 65536).decode("utf-8", "replace")
+        chunks = []
+        while select.select([master], [], [], 0.5)[0]:  # drain: reads can come in pieces
+            chunk = os.read(master, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        drawn = b"".join(chunks).decode("utf-8", "replace")
     os.close(master)
-    assert "build-dataset: 100%" in drawn and "2/2" in drawn and "shape/s" in drawn
+    assert "build-dataset: 100%" in drawn and "2/2" in drawn
+    assert "shape/s" in drawn or "s/shape" in drawn  # tqdm inverts slow rates
