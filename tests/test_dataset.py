@@ -273,7 +273,8 @@ def test_resume_skips_written_shapes_and_overwrite_rebuilds(subset, tmp_path):
 # Other inputs
 
 
-@pytest.mark.skipif(not SAMPLE.is_dir(), reason="real PartNet sample not present")
+@pytest.mark.skipif(not (SAMPLE.is_dir() and OFFICIAL_SPLITS.is_dir()),
+                    reason="real PartNet sample or official splits not present")
 def test_real_sample_with_official_split(tmp_path):
     root = link_shapes(tmp_path / "root", ["3763"], SAMPLE.parent)
     out = tmp_path / "out"
