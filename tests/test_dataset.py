@@ -322,6 +322,20 @@ def test_bad_shapes_are_reported_and_the_rest_written(tmp_path):
     assert not any(a.startswith("99") for a in table_ids)
 
 
+def test_a_shape_of_unknown_category_is_reported(tmp_path):
+    root = link_shapes(tmp_path / "root", SUBSET[4:5])
+    broken = root / "data_v0" / "777"
+    broken.mkdir()
+    (broken / "result_after_merging.json").write_text("[{not json")  # and no meta.json
+    summary = build_dataset(config(root, tmp_path / "out", workers=1))
+    assert summary.written == 1
+    assert summary.stats["total"]["unknown_category"] == 1
+    lines = [json.loads(line) for line in (tmp_path / "out" / "report.jsonl").open()]
+    line = next(x for x in lines if x["anno_id"] == "777")
+    assert line["status"] == "failed" and line["category"] is None
+    assert line["reasons"][0].startswith("scan: category unknown")
+
+
 def test_cli_errors_are_clear(tmp_path):
     runner = CliRunner()
     result = runner.invoke(cli, ["build-dataset", str(FIXTURES), "--category", "Lamp",
