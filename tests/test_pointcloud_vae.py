@@ -63,6 +63,10 @@ def test_cloud_boxes_recover_a_box_and_pass_gradients():
     np.testing.assert_allclose(np.abs(got.T @ rot), np.eye(3), atol=0.02)
     box[3:6].sum().backward()
     assert pts.grad is not None and pts.grad.abs().sum() > 0
+    # A decoder's few stray points (0.5% here) do not change the box.
+    stray = np.concatenate([local, rng.uniform(-3, 3, size=(10, 3))]) @ rot.T + center
+    robust = cloud_boxes(torch.tensor(stray)[None])[0].numpy()
+    np.testing.assert_allclose(robust[3:6], size, atol=0.03)
 
 
 def test_rotations_to_quaternions_round_trip():

@@ -20,9 +20,10 @@ point-cloud model does.
 Oriented boxes of decoded clouds (:func:`cloud_boxes`) are a differentiable stand-in
 for :func:`partgraph.geometry.obb.fit_obb`: the axes are the principal axes of the
 cloud (computed without gradients, ordered by decreasing variance, right-handed), and
-the centre and size are the cloud's extent along them, so gradients reach the points
-through the extremes. A minimum-volume box search has no useful gradient, and PCA boxes
-of a box-like cloud are its box.
+the centre and size are the cloud's trimmed extent along them, so gradients reach the
+points through the extremes. Both the axes and the extents ignore a few stray points (a
+decoder's outliers). A minimum-volume box search has no useful gradient, and PCA boxes of
+a box-like cloud are its box.
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ GEOMETRY_KEY = "geometry"
 """``ModelConfig.extra`` key naming the part geometry (``pc``); absent for boxes."""
 
 DEFAULT_MATCH_POINTS = 128
+
+BOX_TRIM = 0.01
+"""Fraction of a cloud's points allowed outside its box at each end of each axis."""
 """Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
 
 
@@ -166,16 +170,25 @@ def rotations_to_quaternions(rot: Tensor) -> Tensor:
 def cloud_boxes(points: Tensor) -> Tensor:
     """Oriented boxes (..., 10) (centre, size, quaternion) of clouds (..., P, 3).
 
-    Principal axes (no gradient) by decreasing variance, made right-handed; centre and
-    size from the extent of the points along them (differentiable). See the module
+    Principal axes (no gradient; of the points nearest the median) by decreasing variance,
+    made right-handed; centre and
+    size from the extent of the points along them between the :data:`BOX_TRIM` and
+    1 - :data:`BOX_TRIM` quantiles (differentiable). See the module
     docstring for why this stands in for :func:`partgraph.geometry.obb.fit_obb`.
     """
     lead = points.shape[:-2]
     pts = points.reshape(-1, points.shape[-2], 3)
     mean = pts.mean(dim=1, keepdim=True)
     with torch.no_grad():
-        centred = (pts - mean).double()
-        cov = centred.transpose(1, 2) @ centred / pts.shape[1]
+        # Axes from the points nearest the median (all but 2 * BOX_TRIM of them), so stray
+        # points do not tilt them; then the usual covariance.
+        x = pts.double()
+        dist = (x - x.median(dim=1, keepdim=True).values).norm(dim=-1)  # (K, P)
+        keep = (dist <= torch.quantile(dist, 1.0 - 2 * BOX_TRIM, dim=1, keepdim=True))
+        keep = keep.to(x.dtype)[..., None]
+        core_mean = (x * keep).sum(1, keepdim=True) / keep.sum(1, keepdim=True)
+        centred = (x - core_mean) * keep
+        cov = centred.transpose(1, 2) @ centred / keep.sum(1, keepdim=True)
         # A tiny isotropic term keeps eigh well defined for flat or collapsed clouds.
         cov = cov + 1e-12 * torch.eye(3, dtype=cov.dtype, device=cov.device)
         _, vecs = torch.linalg.eigh(cov)  # ascending eigenvalues
@@ -184,7 +197,11 @@ def cloud_boxes(points: Tensor) -> Tensor:
         axes[..., 2] = axes[..., 2] * det.sign()[:, None]
         axes = axes.to(pts.dtype)
     local = (pts - mean) @ axes  # (K, P, 3)
-    lo, hi = local.min(dim=1).values, local.max(dim=1).values
+    # Trimmed extents: a decoder's few stray points must not blow up the box. Along each
+    # box axis the two faces normal to it put their whole mass at the extremes, so for a
+    # box-like cloud these quantiles are the true extent unless a face holds < TRIM.
+    lo = torch.quantile(local, BOX_TRIM, dim=1)
+    hi = torch.quantile(local, 1.0 - BOX_TRIM, dim=1)
     size = hi - lo
     center = mean[:, 0] + ((lo + hi) / 2)[:, None, :].matmul(axes.transpose(1, 2))[:, 0]
     quat = rotations_to_quaternions(axes)

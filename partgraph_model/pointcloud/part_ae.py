@@ -25,6 +25,9 @@ from partgraph_model.pointcloud.chamfer import squared_chamfer
 NUM_POINTS = 1000
 """Points a part cloud has in StructureNet's data (and what the decoder emits)."""
 
+LOG_SCALE_MIN, LOG_SCALE_MAX = -10.0, 2.0
+"""Bounds of a decoded part's log scale (radius of its cloud, units of the shape)."""
+
 MIN_SCALE = 1e-6
 """Smallest scale used to normalise a cloud, so a cloud collapsed to a point stays finite."""
 
@@ -117,7 +120,9 @@ class DecodedParts:
 
     @property
     def scale(self) -> torch.Tensor:
-        return self.log_scale.exp()
+        # Bounded (parts are 1e-4 to ~7 units across) so a bad step cannot make exp()
+        # overflow the clouds; the log-scale loss of pre-training sees the raw value.
+        return self.log_scale.clamp(LOG_SCALE_MIN, LOG_SCALE_MAX).exp()
 
     @property
     def points(self) -> torch.Tensor:
