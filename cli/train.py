@@ -119,7 +119,7 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
         device=device,
         weights=_parse_weights(weights),
         geometry=geometry,
-        part_encoder=None if part_encoder is None else str(part_encoder),
+        part_encoder=None if part_encoder is None else str(Path(part_encoder).resolve()),
         pc_match_points=match_points,
         freeze_part_decoder=freeze_part_decoder,
     )

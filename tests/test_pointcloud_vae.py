@@ -208,3 +208,38 @@ def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
     bad = runner.invoke(cli, ["reconstruct", str(tmp_path / "run"), str(outside),
                               "--out", str(tmp_path / "recon"), "--device", "cpu"])
     assert bad.exit_code != 0 and "needs the part clouds" in bad.output
+
+
+def test_pc_training_resumes_exactly(toy, tmp_path):
+    from partgraph_model.checkpoint import load_checkpoint
+    from partgraph_model.pointcloud.pretrain import (
+        PretrainConfig,
+        load_part_autoencoder,
+        pretrain,
+    )
+    from partgraph_model.train import TrainConfig, train
+
+    root = toy[0]
+    ae = PartAEConfig(feat_size=32, num_points=POINTS, pointnet_widths=(16, 32),
+                      decoder_hidden=64).to_dict()
+    pretrain(PretrainConfig(dataset=str(root), category="Chair", out=str(tmp_path / "ae"),
+                            epochs=1, device="cpu", model=ae))
+
+    def cfg(out, epochs):
+        return TrainConfig(dataset=str(root), category="Chair", out=str(tmp_path / out),
+                           epochs=epochs, batch_size=2, feature=32, hidden=32, latent=16,
+                           device="cpu", geometry="pc", part_encoder=str(tmp_path / "ae"))
+
+    quiet = {"progress": False, "log": lambda _: None}
+    train(cfg("full", 2), **quiet)
+    train(cfg("split", 1), **quiet)
+    train(cfg("split", 2), resume=True, **quiet)
+    full = load_checkpoint(tmp_path / "full" / "last.pt")["model"]
+    split = load_checkpoint(tmp_path / "split" / "last.pt")["model"]
+    assert full.keys() == split.keys()
+    assert all(torch.equal(full[k], split[k]) for k in full)
+    # After two epochs the part encoder is still exactly the pre-trained one.
+    pretrained = load_part_autoencoder(tmp_path / "ae").encoder.state_dict()
+    assert pretrained and all(
+        torch.equal(full[f"box_encoder.encoder.{k}"], v) for k, v in pretrained.items()
+    )
