@@ -26,7 +26,8 @@ class _Bars:
         from tqdm import tqdm
 
         if stage not in self.bars:
-            self.bars[stage] = tqdm(total=total, desc=stage, unit="", leave=False)
+            # disable=None: no bar when stderr is not a terminal (logs, CI)
+            self.bars[stage] = tqdm(total=total, desc=stage, unit="", leave=False, disable=None)
         self.bars[stage].update(done)
 
     def close(self) -> None:

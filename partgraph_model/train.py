@@ -328,7 +328,8 @@ def _progress_bar(enabled: bool, total: int, desc: str):
         return None
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit="shape", leave=False)
+    # disable=None: no bar when stderr is not a terminal (logs, CI)
+    bar = tqdm(total=total, desc=desc, unit="shape", leave=False, disable=None)
 
     def update(n: int, total_loss: float, terms: dict[str, float]) -> None:
         bar.update(n)
