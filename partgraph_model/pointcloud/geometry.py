@@ -13,9 +13,9 @@ through the same batch layout (``TreeBatch.boxes``, ``Level.child_box`` hold clo
   consistency runs on the oriented boxes of the decoded clouds (:func:`cloud_boxes`);
   decoded parts carry their cloud (``Part.points``) and that box.
 
-Every node's cloud is supervised, internal nodes and the root included: the npz holds
-a cloud for every node and the decoder decodes every node's feature, as StructureNet's
-point-cloud model does.
+Every node's cloud is supervised, internal nodes and the root included (the paper's
+supervision of decoded intermediate geometry): the npz holds a cloud for every node,
+and every matched node's decoded feature goes through the part decoder.
 
 Oriented boxes of decoded clouds (:func:`cloud_boxes`) are a differentiable stand-in
 for :func:`partgraph.geometry.obb.fit_obb`: the axes are the principal axes of the
@@ -49,10 +49,10 @@ GEOMETRY_KEY = "geometry"
 """``ModelConfig.extra`` key naming the part geometry (``pc``); absent for boxes."""
 
 DEFAULT_MATCH_POINTS = 128
+"""Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
 
 BOX_TRIM = 0.01
 """Fraction of a cloud's points allowed outside its box at each end of each axis."""
-"""Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
 
 
 class PointCloudDataError(ValueError):

@@ -49,13 +49,14 @@ def sample_box_surfaces(
     return points
 
 
-def _node(label: str, boxes: list, children: list[Part] | None = None,
+def _node(label: str, boxes: list, surfaces: dict, children: list[Part] | None = None,
           edges: list[Edge] | None = None) -> Part:
+    """A part whose box bounds ``boxes`` (its subtree's solids), recorded in ``surfaces``."""
     lo = np.min([c - s / 2 for c, s in boxes], axis=0)
     hi = np.max([c + s / 2 for c, s in boxes], axis=0)
     part = Part(label, children=children or [], edges=edges or [],
                 box=Box((lo + hi) / 2, hi - lo, np.eye(3)))
-    part._toy_boxes = boxes  # type: ignore[attr-defined]
+    surfaces[id(part)] = boxes
     return part
 
 
@@ -71,21 +72,24 @@ def toy_chair(anno_id: str, rng: np.random.Generator, num_points: int = 1000) ->
          np.array([leg, h, leg]))
         for sx in (-1, 1) for sz in (-1, 1)
     ]
-    leg_parts = [_node("leg", [b]) for b in legs]
+    surfaces: dict[int, list] = {}  # id(part) -> the solids its cloud samples
+    leg_parts = [_node("leg", [b], surfaces) for b in legs]
     leg_edges = [Edge(0, 2, "REF_SYM", (0, h / 2, legs[0][0][2], 1, 0, 0), 0.0),
                  Edge(1, 3, "REF_SYM", (0, h / 2, legs[1][0][2], 1, 0, 0), 0.0),
                  Edge(0, 1, "ADJ", (), 0.1)]
-    base = _node("chair_base", legs, [_node("regular_leg_base", legs, leg_parts, leg_edges)])
-    back_part = _node("chair_back", [back], [
-        _node("back_surface", [back], [_node("back_single_surface", [back])])])
-    seat_part = _node("chair_seat", [seat], [
-        _node("seat_surface", [seat], [_node("seat_single_surface", [seat])])])
-    root = _node("chair", [seat, back, *legs], [back_part, seat_part, base],
+    s = surfaces
+    base = _node("chair_base", legs, s,
+                 [_node("regular_leg_base", legs, s, leg_parts, leg_edges)])
+    back_part = _node("chair_back", [back], s, [
+        _node("back_surface", [back], s, [_node("back_single_surface", [back], s)])])
+    seat_part = _node("chair_seat", [seat], s, [
+        _node("seat_surface", [seat], s, [_node("seat_single_surface", [seat], s)])])
+    root = _node("chair", [seat, back, *legs], s, [back_part, seat_part, base],
                  [Edge(0, 1, "ADJ", (), 0.0), Edge(1, 2, "ADJ", (), 0.0)])
     shape = Shape(root, anno_id=anno_id, category="Chair")
     for part in shape.parts():
-        part.points = sample_box_surfaces(part._toy_boxes, num_points, rng).astype(np.float32)
-        del part._toy_boxes
+        points = sample_box_surfaces(surfaces[id(part)], num_points, rng)
+        part.points = points.astype(np.float32)
     return shape
 
 
