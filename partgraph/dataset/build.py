@@ -22,10 +22,13 @@ from typing import Any
 import numpy as np
 
 from partgraph.dataset.config import ShapeTask
+from partgraph.geometry.obb import fit_obb
+from partgraph.geometry.sampling import sample_shape
 from partgraph.hierarchy import Box, Part, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
 from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
+from partgraph.relations.detect import RelationConfig, annotate_relations
 
 STAGES: tuple[str, ...] = ("read", "box", "sample", "relations", "write")
 RECORDS_DIR = ".partgraph-build"
@@ -73,8 +76,6 @@ def _node_name(part: Part) -> str:
 
 def box_stage(shape: Shape) -> None:
     """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree."""
-    from partgraph.geometry.obb import fit_obb
-
     # A parent whose only child holds all its geometry (PartNet's chains such as
     # chair_back/back_surface/back_single_surface) has the very same vertex array:
     # fit it once. fit_obb is deterministic, so this changes no byte of the output.
@@ -92,8 +93,6 @@ def box_stage(shape: Shape) -> None:
 
 def sample_stage(shape: Shape, count: int, seed: int) -> None:
     """Set ``part.points`` (count, 3): area-uniform samples of each part's subtree surface."""
-    from partgraph.geometry.sampling import sample_shape
-
     points = np.asarray(sample_shape(shape, count, seed))
     for part in shape.parts():
         part.points = points[part.id]
@@ -101,8 +100,6 @@ def sample_stage(shape: Shape, count: int, seed: int) -> None:
 
 def relations_stage(shape: Shape) -> None:
     """Set ``part.edges`` on every parent: relations between its children."""
-    from partgraph.relations.detect import RelationConfig, annotate_relations
-
     annotate_relations(shape, RelationConfig())
 
 

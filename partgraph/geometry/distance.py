@@ -45,8 +45,9 @@ def _clean_nonempty(mesh: PartMesh, name: str) -> PartMesh:
     return cleaned
 
 
-def _bvh_object(mesh: PartMesh) -> fcl.CollisionObject:
-    """FCL collision object (OBB-RSS hierarchy) of a cleaned mesh in world frame."""
+def mesh_bvh(mesh: PartMesh) -> fcl.CollisionObject:
+    """FCL collision object (OBB-RSS hierarchy) of a cleaned mesh in world frame; build it
+    once per part and pass it to :func:`bvh_distance` for every pair."""
     model = fcl.BVHModel()
     model.beginModel(len(mesh.vertices), len(mesh.faces))
     model.addSubModel(mesh.vertices, mesh.faces.astype(np.int32))
@@ -54,9 +55,11 @@ def _bvh_object(mesh: PartMesh) -> fcl.CollisionObject:
     return fcl.CollisionObject(model, fcl.Transform())
 
 
-def _bvh_distance(
+def bvh_distance(
     obj_a: fcl.CollisionObject, obj_b: fcl.CollisionObject
 ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Exact smallest distance (0 when touching or intersecting) between two
+    :func:`mesh_bvh` objects, and a closest point (3,) on each."""
     request = fcl.DistanceRequest(enable_nearest_points=True)
     result = fcl.DistanceResult()
     d = fcl.distance(obj_a, obj_b, request, result)
@@ -71,9 +74,9 @@ def _bvh_distance(
 def closest_points(mesh_a: PartMesh, mesh_b: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     """Exact smallest surface distance and a pair of closest points (3,), (3,) on
     ``mesh_a`` and ``mesh_b``. Raises :class:`EmptyMeshError` for an empty mesh."""
-    a = _bvh_object(_clean_nonempty(mesh_a, "mesh_a"))
-    b = _bvh_object(_clean_nonempty(mesh_b, "mesh_b"))
-    return _bvh_distance(a, b)
+    a = mesh_bvh(_clean_nonempty(mesh_a, "mesh_a"))
+    b = mesh_bvh(_clean_nonempty(mesh_b, "mesh_b"))
+    return bvh_distance(a, b)
 
 
 def surface_distance(mesh_a: PartMesh, mesh_b: PartMesh) -> float:
@@ -93,11 +96,11 @@ def pairwise_surface_distances(meshes: list[PartMesh]) -> np.ndarray:
     (the sibling pairs of one parent). Raises :class:`EmptyMeshError` naming the
     index of an empty mesh.
     """
-    objects = [_bvh_object(_clean_nonempty(m, f"mesh {i}")) for i, m in enumerate(meshes)]
+    objects = [mesh_bvh(_clean_nonempty(m, f"mesh {i}")) for i, m in enumerate(meshes)]
     n = len(objects)
     out = np.zeros((n, n))
     for i, j in itertools.combinations(range(n), 2):
-        out[i, j] = out[j, i] = _bvh_distance(objects[i], objects[j])[0]
+        out[i, j] = out[j, i] = bvh_distance(objects[i], objects[j])[0]
     return out
 
 

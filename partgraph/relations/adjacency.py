@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from partgraph.geometry.distance import _bvh_distance
+from partgraph.geometry.distance import bvh_distance
 from partgraph.relations.features import PartGeometry
 
 
@@ -31,7 +31,7 @@ def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
 
 def exact_distance(a: PartGeometry, b: PartGeometry) -> float:
     """Exact smallest surface distance (shape units); 0 when the parts touch or cross."""
-    return _bvh_distance(a.bvh(), b.bvh())[0]
+    return bvh_distance(a.bvh(), b.bvh())[0]
 
 
 def adjacency_distance(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:

@@ -18,8 +18,10 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from partgraph.geometry.distance import _bvh_object, bounding_sphere
+from partgraph.geometry.distance import bounding_sphere, mesh_bvh
 from partgraph.geometry.mesh import clean_mesh, triangle_areas
+from partgraph.geometry.obb import fit_obb
+from partgraph.geometry.sampling import sample_surface
 from partgraph.hierarchy import Box, PartMesh
 
 
@@ -90,8 +92,6 @@ class PartGeometry:
 
     @cached_property
     def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        from partgraph.geometry.obb import fit_obb
-
         box = self._box if self._box is not None else fit_obb(self.mesh.vertices)
         out = []
         for rotation in (principal_frame(self._covariance), np.asarray(box.rotation)):
@@ -100,8 +100,6 @@ class PartGeometry:
 
     @cached_property
     def _sampled(self) -> tuple[np.ndarray, np.ndarray]:
-        from partgraph.geometry.sampling import sample_surface
-
         points, normals = sample_surface(
             self.mesh, count=self._sample_count, seed=self._seed, with_normals=True
         )
@@ -113,8 +111,6 @@ class PartGeometry:
         seed) plus up to 4 S of the mesh vertices, where a near-miss's largest
         misfit usually is (corners). Vertices are taken in sorted order, so the
         set does not depend on the vertex order."""
-        from partgraph.geometry.sampling import sample_surface
-
         count = 4 * self._sample_count
         points = sample_surface(self.mesh, count=count, seed=self._seed + 1)
         corners = np.unique(self.mesh.vertices, axis=0)
@@ -166,7 +162,7 @@ class PartGeometry:
     def bvh(self):
         """FCL collision object of the cleaned mesh, built once."""
         if self._bvh is None:
-            self._bvh = _bvh_object(self.mesh)
+            self._bvh = mesh_bvh(self.mesh)
         return self._bvh
 
 

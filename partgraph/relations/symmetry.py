@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from partgraph.geometry.distance import point_surface_distance
+from partgraph.geometry.sampling import sample_surface
 from partgraph.relations.features import PartGeometry
 
 SYMMETRY_TYPES: tuple[str, ...] = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
@@ -513,9 +515,6 @@ def symmetry_holds(
     mesh b everywhere: fresh samples of each surface (``seed``), mapped, are all
     within ``tolerance`` (shape units) of the other surface (exact distances).
     Used to score detections that a ground truth does not list."""
-    from partgraph.geometry.distance import point_surface_distance
-    from partgraph.geometry.sampling import sample_surface
-
     matrix, translation = transform_from_params(kind, params)
     pts_a = np.asarray(sample_surface(mesh_a, count=samples, seed=seed))
     pts_b = np.asarray(sample_surface(mesh_b, count=samples, seed=seed + 1))
