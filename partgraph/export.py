@@ -141,6 +141,16 @@ def _draw_shape(ax, shape: Shape, colors, view: str) -> None:
     ax.set_axis_off()
 
 
+def _legend_entries(shapes: list[Shape]) -> dict[str, tuple[int, int, int]]:
+    """Colour of every drawn label (path without the root), sorted by label."""
+    entries: dict[str, tuple[int, int, int]] = {}
+    for shape in shapes:
+        colors = label_colors(shape.category)
+        for part in _drawn_parts(shape):
+            entries.setdefault(part.full_label.split("/", 1)[-1], _color(colors, part))
+    return dict(sorted(entries.items()))
+
+
 def render_preview(
     shapes: list[Shape],
     path: str | os.PathLike,
@@ -162,22 +172,19 @@ def render_preview(
     panels = [(s, i, v) for i, s in enumerate(shapes) for v in views]
     columns = columns or (len(views) if len(shapes) == 1 else min(4, len(panels)))
     rows = -(-len(panels) // columns)
-    fig = plt.figure(figsize=(2.6 * columns + 1.8, 2.6 * rows), dpi=100)
-    colors_used: dict[str, tuple[int, int, int]] = {}
+    legend = _legend_entries(shapes)
+    # 6-pt legend text is about 0.045 in a character; keep the panels clear of it.
+    legend_width = 0.3 + 0.045 * max((len(label) for label in legend), default=0)
+    width = 2.6 * columns + legend_width
+    fig = plt.figure(figsize=(width, 2.6 * rows), dpi=100)
     for k, (shape, index, view) in enumerate(panels):
-        colors = label_colors(shape.category)
         ax = fig.add_subplot(rows, columns, k + 1, projection="3d")
-        _draw_shape(ax, shape, colors, view)
+        _draw_shape(ax, shape, label_colors(shape.category), view)
         title = titles[index] if titles else shape.name
         ax.set_title(f"{title} ({view})" if len(views) > 1 else title, fontsize=8)
-        for part in _drawn_parts(shape):
-            colors_used.setdefault(part.full_label, _color(colors, part))
-    handles = [
-        Patch(color=np.array(rgb) / 255.0, label=label.split("/", 1)[-1])
-        for label, rgb in sorted(colors_used.items())
-    ]
+    handles = [Patch(color=np.array(rgb) / 255.0, label=label) for label, rgb in legend.items()]
     fig.legend(handles=handles, loc="center right", fontsize=6, frameon=False)
-    fig.subplots_adjust(left=0.01, right=1 - 1.8 / (2.6 * columns + 1.8), wspace=0.02, hspace=0.1)
+    fig.subplots_adjust(left=0.01, right=1 - legend_width / width, wspace=0.02, hspace=0.1)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", metadata={"Software": None})
     plt.close(fig)
