@@ -157,7 +157,7 @@ def pc_model_and_data(args, semantics, data):
         match_points=args.match_points, loss_points=args.loss_points,
     )  # fmt: skip
     model = make_pointcloud_model(config, part_ae)
-    return model, pointcloud_dataset(data, args.root, "Chair", NUM_POINTS)
+    return model, pointcloud_dataset(data, args.root, "Chair", NUM_POINTS, model.box_encoder)
 
 
 def report_pc(args, results: dict, description: str, skipped: int) -> None:

@@ -250,11 +250,6 @@ def train(
     )
 
     model, optimizer, scheduler = _build(cfg, semantics, device)
-    if cfg.geometry != "box":  # the parts are the npz clouds
-        from partgraph_model.pointcloud.geometry import prepare_dataset
-
-        train_data = prepare_dataset(train_data, cfg.dataset, cfg.category, model.config)
-        val_data = prepare_dataset(val_data, cfg.dataset, cfg.category, model.config)
     start, best, rows = 0, math.inf, []
     if resume:
         payload = load_checkpoint(out / LAST)
@@ -270,6 +265,11 @@ def train(
         best = json.loads(payload["state"]).get("best_val", math.inf)
         rows = [r for r in read_metrics(out / METRICS_FILE) if r["epoch"] <= start]
         log(f"resuming {out} after epoch {start}")
+    if cfg.geometry != "box":  # the parts are the npz clouds (+ their frozen features)
+        from partgraph_model.pointcloud.geometry import prepare_dataset
+
+        train_data = prepare_dataset(train_data, cfg.dataset, cfg.category, model)
+        val_data = prepare_dataset(val_data, cfg.dataset, cfg.category, model)
     info = {
         "semantics": semantics.category,
         "num_labels": len(semantics),

@@ -18,6 +18,7 @@ from partgraph_model.pointcloud.geometry import (
     pc_model_config,
     pointcloud_dataset,
     rotations_to_quaternions,
+    with_features,
     write_pointcloud_shape,
 )
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder
@@ -113,6 +114,22 @@ def test_batched_losses_equal_per_shape_losses(toy):
     for name, value in batched.items():
         want = torch.cat([s[name] for s in single])
         torch.testing.assert_close(value, want, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_cached_part_features_equal_the_encoder(toy):
+    _, semantics, data = toy
+    model, _ = tiny_model(semantics)
+    cached = [with_features(a, model.box_encoder) for a in data.arrays]
+    assert cached[0].boxes.shape == (len(cached[0].labels), 3 * POINTS + 32)
+    eps = torch.zeros(len(data), 16)
+    with torch.no_grad():
+        mu_plain, _ = model.encode_batch(collate(data.arrays))
+        mu_cached, _ = model.encode_batch(collate(cached))
+        plain = model.losses(collate(data.arrays), eps=eps)
+        fast = model.losses(collate(cached), eps=eps)
+    torch.testing.assert_close(mu_cached, mu_plain, rtol=1e-5, atol=1e-6)
+    for name in plain:
+        torch.testing.assert_close(fast[name], plain[name], rtol=1e-4, atol=1e-6, msg=name)
 
 
 def test_sampled_clouds_have_all_points_and_valid_labels(toy, tmp_path):

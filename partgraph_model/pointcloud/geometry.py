@@ -99,11 +99,18 @@ def is_pointcloud_config(extra: dict[str, Any]) -> bool:
 
 
 class CloudPartEncoder(nn.Module):
-    """Flattened world clouds (..., 3P) -> part features (..., F); frozen."""
+    """Flattened world clouds (..., 3P) -> part features (..., F); frozen.
+
+    Input rows may also be a cloud with its feature appended, (..., 3P + F) (see
+    :func:`with_features`): the encoder is a fixed function of data, so the features of a
+    dataset's clouds are computed once and read back here instead of re-running the
+    PointNet on every node at every step.
+    """
 
     def __init__(self, config: PartAEConfig) -> None:
         super().__init__()
         self.num_points = config.num_points
+        self.feat_size = config.feat_size
         self.encoder = PartAutoencoder(config).encoder
         freeze(self.encoder)
 
@@ -114,11 +121,28 @@ class CloudPartEncoder(nn.Module):
         return self
 
     def forward(self, flat: Tensor) -> Tensor:
+        width = 3 * self.num_points
+        if flat.shape[-1] == width + self.feat_size:
+            return flat[..., width:]
+        if flat.shape[-1] != width:
+            raise ValueError(f"part rows must have {width} (cloud) or {width + self.feat_size}"
+                             f" (cloud + feature) values, got {flat.shape[-1]}")
         lead = flat.shape[:-1]
         clouds = flat.reshape(-1, self.num_points, 3)
         # Frozen weights and data inputs: nothing upstream needs a gradient, so no graph.
         with torch.no_grad():
             return self.encoder(clouds).reshape(*lead, -1)
+
+    @torch.no_grad()
+    def features(self, clouds: np.ndarray, chunk: int = 256) -> np.ndarray:
+        """(N, P, 3) clouds -> (N, F) float32 features, on the encoder's device."""
+        device = next(self.encoder.parameters()).device
+        out = [
+            self.encoder(torch.as_tensor(clouds[i : i + chunk], dtype=torch.float32,
+                                         device=device)).cpu().numpy()
+            for i in range(0, len(clouds), chunk)
+        ]
+        return np.concatenate(out) if out else np.zeros((0, self.feat_size), np.float32)
 
 
 class CloudPartDecoder(nn.Module):
@@ -252,9 +276,28 @@ def attach_clouds(
     return dataclasses.replace(arrays, boxes=flat)
 
 
-def pointcloud_dataset(dataset: Any, root: str | os.PathLike, category: str, num_points: int):
-    """A ``ShapeDataset`` whose arrays carry clouds instead of boxes (in place; returned)."""
-    dataset.arrays = [attach_clouds(a, root, category, num_points) for a in dataset.arrays]
+def with_features(arrays: Any, encoder: CloudPartEncoder) -> Any:
+    """``ShapeArrays`` whose cloud rows (N, 3P) get the frozen encoder's features appended,
+    (N, 3P + F), so training reads them instead of recomputing them every step."""
+    clouds = arrays.boxes.reshape(len(arrays.boxes), -1, 3)
+    feats = encoder.features(clouds)
+    rows = np.concatenate([arrays.boxes, feats], axis=1).astype(np.float32)
+    return dataclasses.replace(arrays, boxes=rows)
+
+
+def pointcloud_dataset(
+    dataset: Any,
+    root: str | os.PathLike,
+    category: str,
+    num_points: int,
+    encoder: CloudPartEncoder | None = None,
+):
+    """A ``ShapeDataset`` whose arrays carry clouds instead of boxes (in place; returned);
+    with the model's ``encoder``, also the clouds' cached features."""
+    arrays = [attach_clouds(a, root, category, num_points) for a in dataset.arrays]
+    if encoder is not None:
+        arrays = [with_features(a, encoder) for a in arrays]
+    dataset.arrays = arrays
     return dataset
 
 
@@ -305,8 +348,13 @@ class PointCloudVAE(StructureNetVAE):
                 raise PointCloudDataError(
                     f"shape {shape.name}: clouds {pts.shape[1:]}, expected ({self.num_points}, 3)"
                 )
-            out.append(dataclasses.replace(arrays, boxes=pts.reshape(len(parts), -1)))
+            rows = dataclasses.replace(arrays, boxes=pts.reshape(len(parts), -1))
+            out.append(with_features(rows, self.box_encoder))
         return out
+
+    def _clouds(self, rows: Tensor) -> Tensor:
+        """Ground-truth part rows (..., 3P [+ F]) -> their flattened clouds (..., 3P)."""
+        return rows[..., : 3 * self.num_points]
 
     # -- geometry hooks ------------------------------------------------------
 
@@ -315,7 +363,7 @@ class PointCloudVAE(StructureNetVAE):
         box-normal term has no point-cloud counterpart and is 0."""
         lead = pred.shape[:-1]
         a = subsample(pred, self.num_points, self.pc.loss_points)
-        b = subsample(gt, self.num_points, self.pc.loss_points)
+        b = subsample(self._clouds(gt), self.num_points, self.pc.loss_points)
         chamfer = squared_chamfer(a, b).reshape(lead)
         return {"box": chamfer, "orient": chamfer.new_zeros(lead)}
 
@@ -323,7 +371,7 @@ class PointCloudVAE(StructureNetVAE):
         """(M, 3P) ground-truth children against (M, n, 3P) slots -> (M, n) chamfer costs."""
         m, n = pred.shape[0], pred.shape[1]
         with torch.no_grad():
-            a = subsample(gt, self.num_points, self.pc.match_points)  # (M, S, 3)
+            a = subsample(self._clouds(gt), self.num_points, self.pc.match_points)  # (M, S, 3)
             b = subsample(pred, self.num_points, self.pc.match_points)  # (M n, S, 3)
             a = a[:, None].expand(m, n, *a.shape[1:]).reshape(b.shape)
             return squared_chamfer(a, b).reshape(m, n)
@@ -419,13 +467,12 @@ def build_model(config: ModelConfig) -> StructureNetVAE:
     return PointCloudVAE(config) if is_pointcloud_config(config.extra) else StructureNetVAE(config)
 
 
-def prepare_dataset(dataset: Any, root: str | os.PathLike, category: str, config: ModelConfig):
-    """Attach the npz clouds to a ``ShapeDataset`` when ``config`` is a point-cloud model;
-    a box dataset is returned unchanged."""
-    if not is_pointcloud_config(config.extra):
+def prepare_dataset(dataset: Any, root: str | os.PathLike, category: str, model: Any):
+    """Attach the npz clouds (and their cached part features) to a ``ShapeDataset`` when
+    ``model`` is a point-cloud model; a box dataset is returned unchanged."""
+    if not isinstance(model, PointCloudVAE):
         return dataset
-    return pointcloud_dataset(dataset, root, category, PCSettings.from_extra(config.extra)
-                              .num_points)
+    return pointcloud_dataset(dataset, root, category, model.num_points, model.box_encoder)
 
 
 def write_decoded_shape(path: str | os.PathLike, shape: Shape) -> Path:
