@@ -88,7 +88,8 @@ class _ProgressBar:
         if self._bar is None:
             from tqdm import tqdm
 
-            self._bar = tqdm(unit="step", dynamic_ncols=True)
+            # disable=None: no bar when stderr is not a terminal (logs, CI)
+            self._bar = tqdm(unit="step", dynamic_ncols=True, disable=None)
         self._bar.update(1)
         self._bar.set_postfix(chamfer=f"{losses['chamfer']:.4g}",
                               total=f"{losses['total']:.4g}", refresh=False)
