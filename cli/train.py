@@ -96,7 +96,8 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
                   weights, max_depth, all_shapes, seed, device, threads, resume,
                   no_progress, geometry, part_encoder, match_points,
                   freeze_part_decoder) -> None:  # fmt: skip
-    """Train the hierarchical graph VAE on the box geometry of DATASET."""
+    """Train the hierarchical graph VAE on DATASET: part boxes, or part point clouds with
+    --geometry pc --part-encoder RUN (a pretrain-parts run)."""
     from partgraph_model.train import RunError, TrainConfig, train
 
     _threads(threads)
