@@ -36,7 +36,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from partgraph.hierarchy import Box
-from partgraph_model.metrics.chamfer import chamfer_pair, pick_device
+from partgraph_model.device import resolve_device
+from partgraph_model.metrics.chamfer import chamfer_pair
 from partgraph_model.metrics.generation import (
     GenerationMatrices,
     generation_metrics,
@@ -125,7 +126,7 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="run the batched path at full size")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    device = pick_device(args.device)
+    device = resolve_device(args.device)
     full_pairs = num_pairs(args.generated, args.reference)
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores,"

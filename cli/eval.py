@@ -8,9 +8,12 @@ import click
 from partgraph.hierarchy import HierarchyError
 from partgraph.io.semantics import SemanticsError
 from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
+from partgraph_model.device import DeviceError
 from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
 
-USER_ERRORS = (StructureNetFormatError, HierarchyError, SemanticsError, PointCloudDataError)
+USER_ERRORS = (
+    StructureNetFormatError, HierarchyError, SemanticsError, PointCloudDataError, DeviceError
+)
 
 
 class _Bars:
@@ -111,9 +114,9 @@ def interpolate_command(run, shape_a, shape_b, steps, out, part, mesh_format, de
     --part, between their part subtrees' features inside SHAPE_A): step_XX.json, box
     meshes and interpolation.png in OUT."""
     from partgraph_model.data import DatasetError, check_shape
+    from partgraph_model.device import resolve_device
     from partgraph_model.interpolate import interpolate
     from partgraph_model.sample import load_run_model
-    from partgraph_model.train import resolve_device
 
     try:
         model = load_run_model(run, resolve_device(device))

@@ -11,11 +11,13 @@ from partgraph.io.semantics import SemanticsError
 from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
 from partgraph_model.checkpoint import CheckpointError
 from partgraph_model.data import DatasetError
+from partgraph_model.device import DeviceError
 from partgraph_model.losses import LossWeights
 from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
 from partgraph_model.pointcloud.pretrain import PartCheckpointError
 
 USER_ERRORS = (
+    DeviceError,
     DatasetError,
     PointCloudDataError,
     PartCheckpointError,
@@ -145,8 +147,9 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
 @click.option("--device", default="auto", show_default=True)
 def sample_command(run, count, out, seed, mesh_format, device) -> None:
     """Sample COUNT shapes from the trained RUN (folder or checkpoint file)."""
+    from partgraph_model.device import resolve_device
     from partgraph_model.sample import load_run_model, sample_shapes, write_shapes
-    from partgraph_model.train import RunError, resolve_device
+    from partgraph_model.train import RunError
 
     try:
         model = load_run_model(run, resolve_device(device))
@@ -171,8 +174,9 @@ def reconstruct_command(run, shape_json, out, mesh_format, device) -> None:
     """Encode SHAPE_JSON with RUN and decode it: writes <name>_recon.json, its box mesh and
     <name>_recon.png (input beside reconstruction)."""
     from partgraph.export import render_preview
+    from partgraph_model.device import resolve_device
     from partgraph_model.sample import load_run_model, reconstruct, write_shapes
-    from partgraph_model.train import RunError, resolve_device
+    from partgraph_model.train import RunError
 
     try:
         model = load_run_model(run, resolve_device(device))

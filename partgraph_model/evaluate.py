@@ -28,6 +28,7 @@ import torch
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph_model.boxes import unit_cube_samples
+from partgraph_model.device import resolve_device
 from partgraph_model.metrics.generation import (
     GenerationProtocol,
     generation_metrics,
@@ -286,7 +287,6 @@ def evaluate_run(
     and the path written."""
     from partgraph_model.data import load_shapes
     from partgraph_model.sample import load_run_model, run_checkpoint
-    from partgraph_model.train import resolve_device
 
     root, clean_default = resolve_dataset(run, dataset)
     clean = clean_default if clean is None else clean

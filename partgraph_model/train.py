@@ -37,6 +37,7 @@ from partgraph_model.checkpoint import (
     save_checkpoint,
 )
 from partgraph_model.data import ShapeDataset, find_semantics
+from partgraph_model.device import resolve_device
 from partgraph_model.losses import LossWeights
 from partgraph_model.model import LOSS_NAMES, ModelConfig, StructureNetVAE
 
@@ -88,16 +89,6 @@ class TrainConfig:
     def from_dict(cls, raw: dict) -> TrainConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in raw.items() if k in names})
-
-
-def resolve_device(name: str = "auto") -> torch.device:
-    """``auto``: CUDA when available, else CPU; otherwise the named device."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise RunError(f"device {name!r} requested but CUDA is not available")
-    return device
 
 
 # ---------------------------------------------------------------------------

@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from partgraph.hierarchy import Box, Part, Shape
+from partgraph_model.device import resolve_device
 from partgraph_model.metrics.chamfer import (
     block_shape,
     chamfer_matrices,
     chamfer_pair,
-    pick_device,
     weighted_chamfer_euclidean,
 )
 from partgraph_model.metrics.sampling import SamplingError, sample_boxes, sample_shape
@@ -77,8 +77,8 @@ def test_bad_input_is_rejected():
 
 
 def test_device_auto_pick():
-    assert pick_device("cpu").type == "cpu"
-    assert pick_device().type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert resolve_device("cpu").type == "cpu"
+    assert resolve_device(None).type == ("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def test_weighted_euclidean_chamfer():

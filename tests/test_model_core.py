@@ -27,13 +27,7 @@ from partgraph_model.synthetic import random_shape
 SEM = bundled_semantics("Chair")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Many tiny ops: on a shared 2-core machine one thread is several times faster.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def small_model(seed: int = 0, **kwargs) -> StructureNetVAE:

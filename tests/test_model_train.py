@@ -32,13 +32,7 @@ from partgraph_model.train import TrainConfig, read_metrics, train
 SEM = bundled_semantics("Chair")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Many tiny ops: on a shared 2-core machine one thread is several times faster.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_config(root: Path, out: Path, epochs: int, **kwargs) -> TrainConfig:
@@ -335,8 +329,8 @@ def test_train_cli_options_reach_the_saved_config(dataset, tmp_path):
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA error")
 def test_asking_for_cuda_without_it_is_a_clear_error():
-    from partgraph_model.train import RunError, resolve_device
+    from partgraph_model.device import DeviceError, resolve_device
 
     assert resolve_device("auto").type == "cpu"
-    with pytest.raises(RunError, match="CUDA is not available"):
+    with pytest.raises(DeviceError, match="CUDA is not available"):
         resolve_device("cuda")

@@ -34,6 +34,8 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
+from partgraph_model.device import resolve_device
+
 DEFAULT_MAX_ELEMENTS = 1 << 25
 """Squared distances held at once by one block (128 MiB in float32)."""
 
@@ -45,13 +47,6 @@ class ChamferMatrices:
 
     squared: np.ndarray
     euclidean: np.ndarray
-
-
-def pick_device(device: str | torch.device | None = None) -> torch.device:
-    """``device`` when given, else CUDA when available, else CPU."""
-    if device is not None:
-        return torch.device(device)
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def _as_clouds(points: np.ndarray | Tensor, what: str) -> Tensor:
@@ -186,7 +181,7 @@ def chamfer_matrices(
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown chamfer backend {backend!r}; expected one of {BACKENDS}")
-    dev = pick_device(device)
+    dev = resolve_device(device)
     ta = _as_clouds(a, "first set")
     symmetric = b is None
     tb = ta if symmetric else _as_clouds(b, "second set")

@@ -40,6 +40,7 @@ from partgraph.io.structurenet import (
     read_split_list,
     split_list_path,
 )
+from partgraph_model.device import resolve_device
 from partgraph_model.pointcloud.part_ae import (
     PartAEConfig,
     PartAutoencoder,
@@ -187,16 +188,6 @@ class PretrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> PretrainConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
-
-
-def resolve_device(name: str = "auto") -> torch.device:
-    """``auto`` -> CUDA when available, else CPU; otherwise the named device."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device {name!r} requested but CUDA is not available")
-    return device
 
 
 # ---------------------------------------------------------------------------
