@@ -195,9 +195,11 @@ def main() -> None:
     parser.add_argument("--reference-steps", type=int, default=1, help="timed per-shape steps")
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
-        "--omp-wait-policy", default="PASSIVE",
-        help="OMP_WAIT_POLICY of the timed processes: PASSIVE keeps idle OpenMP threads from"
-        " spinning, which on a shared, oversubscribed machine is several times faster",
+        "--omp-wait-policy", default=os.environ.get("OMP_WAIT_POLICY", "ACTIVE"),
+        help="OMP_WAIT_POLICY of the timed processes (default: the environment's, else"
+        " ACTIVE): on an idle machine ACTIVE is faster (94 vs 52 shapes/s measured);"
+        " PASSIVE keeps idle threads from spinning, several times faster when other jobs"
+        " share the cores",
     )  # fmt: skip
     parser.add_argument("--root", help=argparse.SUPPRESS)
     parser.add_argument("--geometry", choices=["box", "pc"], default="box",

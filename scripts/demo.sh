@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-export MPLBACKEND=Agg OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE}
+export MPLBACKEND=Agg
 OUT=${DEMO_OUT:-demo_out}
 PG=.venv/bin/partgraph
 rm -rf "$OUT"
