@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
 from partgraph.export import export_shape, render_preview
@@ -74,25 +73,7 @@ def encode_with_feature(
             return feats
         return feats.index_copy(0, hit[:1], feature.to(feats)[None])
 
-    below = None
-    for depth in reversed(range(len(batch.levels))):
-        lv = batch.levels[depth]
-        feats = model.box_encoder(lv.child_box)
-        if below is not None:
-            feats = feats.index_copy(0, batch.levels[depth + 1].parent_pos, below)
-        feats = swap(feats, lv.child_node)
-        onehot = F.one_hot(lv.child_label, model.num_labels).to(feats.dtype)
-        src = torch.cat([lv.edge_a, lv.edge_b])
-        dst = torch.cat([lv.edge_b, lv.edge_a])
-        types = torch.cat([lv.edge_type, lv.edge_type])
-        below = model.child_encoder(
-            feats, onehot, lv.child_graph, lv.child_slot, lv.num_graphs, src, dst, types
-        )
-    root = model.box_encoder(batch.boxes[batch.root_node])
-    if below is not None:
-        root = root.index_copy(0, batch.levels[0].parent_shape, below)
-    root = swap(root, batch.root_node)
-    mu, logvar = model.latent_encoder(root)
+    mu, logvar = model.encode_batch(batch, feature_hook=swap)
     return mu[0], logvar[0], seen
 
 

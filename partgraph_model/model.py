@@ -22,7 +22,7 @@ Public API (used by eval and interpolation):
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -55,6 +55,9 @@ from partgraph_model.losses import (
     unused_box_loss,
 )
 from partgraph_model.matching import assign_rows
+
+FeatureHook = Callable[[Tensor, Tensor], Tensor]
+"""``(features (K, F), batch node indices (K,)) -> (K, F)``: see ``encode_batch``."""
 
 LOSS_NAMES = tuple(LossWeights.names())
 
@@ -176,14 +179,24 @@ class StructureNetVAE(nn.Module):
 
     # -- encoder -------------------------------------------------------------
 
-    def encode_batch(self, batch: TreeBatch) -> tuple[Tensor, Tensor]:
-        """Bottom-up over the levels of a batch -> (mu, logvar), each (B, Z)."""
+    def encode_batch(
+        self, batch: TreeBatch, feature_hook: FeatureHook | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Bottom-up over the levels of a batch -> (mu, logvar), each (B, Z).
+
+        ``feature_hook(features (K, F), node_ids (K,)) -> (K, F)``, when given, sees (and
+        may replace) every node's subtree feature before it is used; nodes are indexed in the
+        batch (for a batch of one shape: its preorder ids). Partial interpolation uses it
+        to swap one part's feature.
+        """
         below = None  # parent features of the level below
         for depth in reversed(range(len(batch.levels))):
             lv = batch.levels[depth]
             feats = self.box_encoder(lv.child_box)
             if below is not None:
                 feats = feats.index_copy(0, batch.levels[depth + 1].parent_pos, below)
+            if feature_hook is not None:
+                feats = feature_hook(feats, lv.child_node)
             onehot = F.one_hot(lv.child_label, self.num_labels).to(feats.dtype)
             src = torch.cat([lv.edge_a, lv.edge_b])
             dst = torch.cat([lv.edge_b, lv.edge_a])
@@ -194,6 +207,8 @@ class StructureNetVAE(nn.Module):
         root = self.box_encoder(batch.boxes[batch.root_node])
         if below is not None:
             root = root.index_copy(0, batch.levels[0].parent_shape, below)
+        if feature_hook is not None:
+            root = feature_hook(root, batch.root_node)
         return self.latent_encoder(root)
 
     def encode(self, shapes: Sequence[Shape]) -> tuple[Tensor, Tensor]:
