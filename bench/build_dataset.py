@@ -46,8 +46,13 @@ def run(root: Path, out: Path, workers: int) -> dict:
     summary = build_dataset(BuildConfig(partnet_root=root, out=out, workers=workers, quiet=True))
     wall = time.perf_counter() - start
     stage = {s: sum(r["timing"].get(s, 0.0) for r in summary.records) for s in STAGES}
-    return {"workers": workers, "wall": wall, "shapes": len(summary.records),
-            "failed": summary.failed, "stage": stage}
+    return {
+        "workers": workers,
+        "wall": wall,
+        "shapes": len(summary.records),
+        "failed": summary.failed,
+        "stage": stage,
+    }
 
 
 def main() -> None:
@@ -63,39 +68,48 @@ def main() -> None:
         root = Path(tmp) / "partnet"
         start = time.perf_counter()
         generate(root, args.count, seed=args.seed, categories=args.categories.split(","))
-        print(f"generated {args.count} fixture shapes ({args.categories}, seed {args.seed})"
-              f" in {time.perf_counter() - start:.1f} s; {os.cpu_count()} cores")
+        print(
+            f"generated {args.count} fixture shapes ({args.categories}, seed {args.seed})"
+            f" in {time.perf_counter() - start:.1f} s; {os.cpu_count()} cores"
+        )
         results = [run(root, Path(tmp) / f"out-{w}", w) for w in counts]
         outputs = [dataset_bytes(Path(tmp) / f"out-{w}") for w in counts]
 
     base = results[0]
     print()
-    print(f"| workers | wall s | shapes/s | vs {base['workers']} worker | vs target"
-          f" {TARGET_SHAPES_PER_S:g}/s | failed |")
+    print(
+        f"| workers | wall s | shapes/s | vs {base['workers']} worker | vs target"
+        f" {TARGET_SHAPES_PER_S:g}/s | failed |"
+    )
     print("|---|---|---|---|---|---|")
     for r in results:
         rate = r["shapes"] / r["wall"]
-        print(f"| {r['workers']} | {r['wall']:.2f} | {rate:.2f} |"
-              f" {base['wall'] / r['wall']:.2f}x | {rate / TARGET_SHAPES_PER_S:.2f}x |"
-              f" {r['failed']} |")
+        print(
+            f"| {r['workers']} | {r['wall']:.2f} | {rate:.2f} |"
+            f" {base['wall'] / r['wall']:.2f}x | {rate / TARGET_SHAPES_PER_S:.2f}x |"
+            f" {r['failed']} |"
+        )
     print()
     header = " | ".join(f"ms/shape ({r['workers']}w)" for r in results)
     print(f"| stage | {header} | share ({base['workers']}w) |")
     print("|---|" + "---|" * (len(results) + 1))
     busy = sum(base["stage"].values())
     for stage in STAGES:
-        cells = " | ".join(f"{1000 * r['stage'][stage] / max(r['shapes'], 1):.1f}"
-                           for r in results)
+        cells = " | ".join(f"{1000 * r['stage'][stage] / max(r['shapes'], 1):.1f}" for r in results)
         print(f"| {stage} | {cells} | {100 * base['stage'][stage] / busy:.1f}% |")
-    cells = " | ".join(f"{1000 * sum(r['stage'].values()) / max(r['shapes'], 1):.1f}"
-                       for r in results)
+    cells = " | ".join(
+        f"{1000 * sum(r['stage'].values()) / max(r['shapes'], 1):.1f}" for r in results
+    )
     print(f"| total | {cells} | 100% |")
     print()
     same = all(o == outputs[0] for o in outputs[1:])
-    differing = sorted(k for o in outputs[1:] for k in set(o) | set(outputs[0])
-                       if o.get(k) != outputs[0].get(k))
-    print(f"output identical across worker counts {counts}: {'yes' if same else 'NO'}"
-          + ("" if same else f" ({len(differing)} files differ, e.g. {differing[:3]})"))
+    differing = sorted(
+        k for o in outputs[1:] for k in set(o) | set(outputs[0]) if o.get(k) != outputs[0].get(k)
+    )
+    print(
+        f"output identical across worker counts {counts}: {'yes' if same else 'NO'}"
+        + ("" if same else f" ({len(differing)} files differ, e.g. {differing[:3]})")
+    )
 
 
 if __name__ == "__main__":

@@ -255,9 +255,11 @@ def main() -> None:
             for kind, c in scored.items():
                 counts[name][kind].add(c)
 
-    print(f"relation detection, {len(folders)} fixture shapes ({n_parents} parents,"
-          f" {n_pairs} sibling pairs); best of {args.repeat} runs per shape;"
-          f" ratio = median against the released detector's\n")
+    print(
+        f"relation detection, {len(folders)} fixture shapes ({n_parents} parents,"
+        f" {n_pairs} sibling pairs); best of {args.repeat} runs per shape;"
+        f" ratio = median against the released detector's\n"
+    )
     ref = statistics.median(t for t, _ in times["released (re-impl.)"])
     ref_cpu = statistics.median(c for _, c in times["released (re-impl.)"])
     header = f"{'method':<24}" + "".join(f"{t:>15}" for t in EDGE_TYPES)
@@ -276,16 +278,22 @@ def main() -> None:
         row += f"{np.median(t) / (ref * 1e3):>6.2f}x"
         row += f"{np.median(c):>12.1f}{c.mean():>7.1f}{np.median(c) / (ref_cpu * 1e3):>6.2f}x"
         print(row)
-    print("\n(symmetry scored on same-label pairs, the pairs both detectors test;"
-          " 'all-pairs' tests and scores every sibling pair)")
-    print("\nconfusion per type (tp = listed & found, extra = found, not listed, holds"
-          " geometrically; fp = found, does not hold; excl = ADJ within 20% of threshold)")
+    print(
+        "\n(symmetry scored on same-label pairs, the pairs both detectors test;"
+        " 'all-pairs' tests and scores every sibling pair)"
+    )
+    print(
+        "\nconfusion per type (tp = listed & found, extra = found, not listed, holds"
+        " geometrically; fp = found, does not hold; excl = ADJ within 20% of threshold)"
+    )
     print(f"{'method':<24}{'type':<11}{'tp':>6}{'extra':>7}{'fp':>6}{'fn':>6}{'tn':>7}{'excl':>6}")
     for name in methods:
         for kind in EDGE_TYPES:
             c = counts[name][kind]
-            print(f"{name:<24}{kind:<11}{c.tp:>6}{c.extra:>7}{c.fp:>6}{c.fn:>6}{c.tn:>7}"
-                  f"{c.excluded:>6}")
+            print(
+                f"{name:<24}{kind:<11}{c.tp:>6}{c.extra:>7}{c.fp:>6}{c.fn:>6}{c.tn:>7}"
+                f"{c.excluded:>6}"
+            )
     print("\nnear miss (issue example: a leg vs a translated copy / a 20%-shorter leg):")
     print("\n".join(_near_miss_demo()))
 

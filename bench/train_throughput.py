@@ -163,25 +163,35 @@ def pc_model_and_data(args, semantics, data):
 def report_pc(args, results: dict, description: str, skipped: int) -> None:
     """Table of the point-cloud model against the box model, both batched, same shapes."""
     pc, box = results["pc-batched"], results["batched"]
-    print(f"data: {description}; {skipped} not trainable; batch {args.batch} "
-          f"(mean {pc['parts']:.1f} parts, {pc['edges']:.1f} edges, depth {pc['depth']:.2f})")
+    print(
+        f"data: {description}; {skipped} not trainable; batch {args.batch} "
+        f"(mean {pc['parts']:.1f} parts, {pc['edges']:.1f} edges, depth {pc['depth']:.2f})"
+    )
     loss_points = args.loss_points or 1000
-    print(f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
-          f"{os.cpu_count()} cores; {args.steps} timed steps each; point clouds: 1000 points a "
-          f"part, chamfer loss on {loss_points}, matching cost on {args.match_points}")
+    print(
+        f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
+        f"{os.cpu_count()} cores; {args.steps} timed steps each; point clouds: 1000 points a "
+        f"part, chamfer loss on {loss_points}, matching cost on {args.match_points}"
+    )
     print()
     gpu_head = " GPU peak MB |" if args.device != "cpu" else ""
-    print("| geometry | s / step | shapes / s | vs box | CPU s / step | load avg | peak RSS MB |"
-          + gpu_head)
+    print(
+        "| geometry | s / step | shapes / s | vs box | CPU s / step | load avg | peak RSS MB |"
+        + gpu_head
+    )
     print("|---|---|---|---|---|---|---|" + ("---|" if args.device != "cpu" else ""))
     for name, res in (("pc (batched)", pc), ("box (batched)", box)):
         gpu = f" {res['gpu_peak_mb']:.0f} |" if args.device != "cpu" else ""
-        print(f"| {name} | {res['step_s']:.3f} | {res['shapes_per_s']:.2f} |"
-              f" {res['shapes_per_s'] / box['shapes_per_s']:.2f}x | {res['cpu_s']:.3f} |"
-              f" {res['load']:.1f} | {res['peak_rss_mb']:.0f} |{gpu}")
+        print(
+            f"| {name} | {res['step_s']:.3f} | {res['shapes_per_s']:.2f} |"
+            f" {res['shapes_per_s'] / box['shapes_per_s']:.2f}x | {res['cpu_s']:.3f} |"
+            f" {res['load']:.1f} | {res['peak_rss_mb']:.0f} |{gpu}"
+        )
     print()
-    print(f"pc: {pc['shapes_per_s']:.2f} shapes/s; collate {1000 * pc['collate_s']:.0f} ms of "
-          f"{1000 * pc['step_s']:.0f} ms a step")
+    print(
+        f"pc: {pc['shapes_per_s']:.2f} shapes/s; collate {1000 * pc['collate_s']:.0f} ms of "
+        f"{1000 * pc['step_s']:.0f} ms a step"
+    )
 
 
 def main() -> None:
@@ -202,14 +212,24 @@ def main() -> None:
         " share the cores",
     )  # fmt: skip
     parser.add_argument("--root", help=argparse.SUPPRESS)
-    parser.add_argument("--geometry", choices=["box", "pc"], default="box",
-                        help="pc: the point-cloud model (against box, both batched)")
-    parser.add_argument("--match-points", type=int, default=128,
-                        help="pc: points per cloud in the matching cost")
-    parser.add_argument("--loss-points", type=int, default=None,
-                        help="pc: points per cloud in the chamfer loss (default all)")
-    parser.add_argument("--child", choices=["batched", "per-shape", "pc-batched"],
-                        help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--geometry",
+        choices=["box", "pc"],
+        default="box",
+        help="pc: the point-cloud model (against box, both batched)",
+    )
+    parser.add_argument(
+        "--match-points", type=int, default=128, help="pc: points per cloud in the matching cost"
+    )
+    parser.add_argument(
+        "--loss-points",
+        type=int,
+        default=None,
+        help="pc: points per cloud in the chamfer loss (default all)",
+    )
+    parser.add_argument(
+        "--child", choices=["batched", "per-shape", "pc-batched"], help=argparse.SUPPRESS
+    )
     args = parser.parse_args()
     if args.child:
         child(args)
@@ -239,31 +259,43 @@ def main() -> None:
         report_pc(args, results, description, skipped)
         return
     b, r = results["batched"], results["per-shape"]
-    print(f"data: {description}; {skipped} not trainable; batch {args.batch} "
-          f"(mean {b['parts']:.1f} parts, {b['edges']:.1f} edges, depth {b['depth']:.2f})")
-    print(f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
-          f"{os.cpu_count()} cores, OMP_WAIT_POLICY={args.omp_wait_policy}; steps timed: "
-          f"batched {args.steps}, per-shape {args.reference_steps}")
+    print(
+        f"data: {description}; {skipped} not trainable; batch {args.batch} "
+        f"(mean {b['parts']:.1f} parts, {b['edges']:.1f} edges, depth {b['depth']:.2f})"
+    )
+    print(
+        f"feature {args.feature}, device {args.device}, torch threads {args.threads}, "
+        f"{os.cpu_count()} cores, OMP_WAIT_POLICY={args.omp_wait_policy}; steps timed: "
+        f"batched {args.steps}, per-shape {args.reference_steps}"
+    )
     print()
-    print("| path | s / step | shapes / s | vs per-shape | vs target | CPU s / step |"
-          " load avg | peak RSS MB |" + (" GPU peak MB |" if args.device != "cpu" else ""))
+    print(
+        "| path | s / step | shapes / s | vs per-shape | vs target | CPU s / step |"
+        " load avg | peak RSS MB |" + (" GPU peak MB |" if args.device != "cpu" else "")
+    )
     print("|---|---|---|---|---|---|---|---|" + ("---|" if args.device != "cpu" else ""))
     for name, res, target in (("batched", b, TARGET_SHAPES_PER_S), ("per-shape", r, None)):
         ratio = res["shapes_per_s"] / r["shapes_per_s"]
         vs_target = f"{res['shapes_per_s'] / target:.2f}x of {target:g}/s" if target else "-"
         gpu = f" {res['gpu_peak_mb']:.0f} |" if args.device != "cpu" else ""
-        print(f"| {name} | {res['step_s']:.3f} | {res['shapes_per_s']:.1f} | {ratio:.1f}x |"
-              f" {vs_target} | {res['cpu_s']:.3f} | {res['load']:.1f} |"
-              f" {res['peak_rss_mb']:.0f} |{gpu}")
+        print(
+            f"| {name} | {res['step_s']:.3f} | {res['shapes_per_s']:.1f} | {ratio:.1f}x |"
+            f" {vs_target} | {res['cpu_s']:.3f} | {res['load']:.1f} |"
+            f" {res['peak_rss_mb']:.0f} |{gpu}"
+        )
     print()
     speedup = b["shapes_per_s"] / r["shapes_per_s"]
-    print(f"CPU-time ratio per-shape / batched: {r['cpu_s'] / b['cpu_s']:.1f}x (load-independent"
-          " view: CPU seconds a step; 'load avg' is the machine's 1-minute load when measured)")
-    print(f"batched / per-shape: {speedup:.1f}x (target >= {TARGET_RATIO:g}x: "
-          f"{'met' if speedup >= TARGET_RATIO else 'NOT met'}); batched "
-          f"{b['shapes_per_s']:.1f} shapes/s (target >= {TARGET_SHAPES_PER_S:g}: "
-          f"{'met' if b['shapes_per_s'] >= TARGET_SHAPES_PER_S else 'NOT met'}); "
-          f"collate {1000 * b['collate_s']:.0f} ms of {1000 * b['step_s']:.0f} ms a step")
+    print(
+        f"CPU-time ratio per-shape / batched: {r['cpu_s'] / b['cpu_s']:.1f}x (load-independent"
+        " view: CPU seconds a step; 'load avg' is the machine's 1-minute load when measured)"
+    )
+    print(
+        f"batched / per-shape: {speedup:.1f}x (target >= {TARGET_RATIO:g}x: "
+        f"{'met' if speedup >= TARGET_RATIO else 'NOT met'}); batched "
+        f"{b['shapes_per_s']:.1f} shapes/s (target >= {TARGET_SHAPES_PER_S:g}: "
+        f"{'met' if b['shapes_per_s'] >= TARGET_SHAPES_PER_S else 'NOT met'}); "
+        f"collate {1000 * b['collate_s']:.0f} ms of {1000 * b['step_s']:.0f} ms a step"
+    )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,11 @@ from partgraph_model.device import DeviceError
 from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
 
 USER_ERRORS = (
-    StructureNetFormatError, HierarchyError, SemanticsError, PointCloudDataError, DeviceError
+    StructureNetFormatError,
+    HierarchyError,
+    SemanticsError,
+    PointCloudDataError,
+    DeviceError,
 )
 
 

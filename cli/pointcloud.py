@@ -20,15 +20,29 @@ from partgraph_model.pointcloud.pretrain import (
 @click.command("pretrain-parts")
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("--category", required=True, help="Category, e.g. Chair (folder chair_hier).")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
-              help="Run folder: config.json, metrics.csv, checkpoints.")
+@click.option(
+    "--out",
+    "out",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Run folder: config.json, metrics.csv, checkpoints.",
+)
 @click.option("--split", default="train", show_default=True)
-@click.option("--val-split", default="val", show_default=True,
-              help="Validation split ('' for none).")
-@click.option("--all-shapes", is_flag=True,
-              help="Use <split>.txt instead of the _no_other_less_than_10_parts list.")
-@click.option("--parts", type=click.Choice(["all", "leaves"]), default="all", show_default=True,
-              help="Train on every node's cloud or only on leaves'.")
+@click.option(
+    "--val-split", default="val", show_default=True, help="Validation split ('' for none)."
+)
+@click.option(
+    "--all-shapes",
+    is_flag=True,
+    help="Use <split>.txt instead of the _no_other_less_than_10_parts list.",
+)
+@click.option(
+    "--parts",
+    type=click.Choice(["all", "leaves"]),
+    default="all",
+    show_default=True,
+    help="Train on every node's cloud or only on leaves'.",
+)
 @click.option("--epochs", type=int, default=100, show_default=True)
 @click.option("--batch-size", type=int, default=64, show_default=True)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
@@ -36,29 +50,71 @@ from partgraph_model.pointcloud.pretrain import (
 @click.option("--lr-gamma", type=float, default=0.5, show_default=True)
 @click.option("--feat-size", type=int, default=256, show_default=True)
 @click.option("--decoder-hidden", type=int, default=1024, show_default=True)
-@click.option("--num-points", type=int, default=1000, show_default=True,
-              help="Points per part cloud in the dataset (and decoded).")
-@click.option("--pointnet-widths", default="64,128,256", show_default=True,
-              help="Widths of the PointNet's per-point layers, comma-separated.")
+@click.option(
+    "--num-points",
+    type=int,
+    default=1000,
+    show_default=True,
+    help="Points per part cloud in the dataset (and decoded).",
+)
+@click.option(
+    "--pointnet-widths",
+    default="64,128,256",
+    show_default=True,
+    help="Widths of the PointNet's per-point layers, comma-separated.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last epoch.")
 @click.option("--progress/--no-progress", default=True, show_default=True)
-def pretrain_parts_command(dataset, category, out, split, val_split, all_shapes, parts, epochs,
-                           batch_size, lr, lr_step, lr_gamma, feat_size, decoder_hidden,
-                           num_points, pointnet_widths, seed,
-                           device, resume, progress) -> None:
+def pretrain_parts_command(
+    dataset,
+    category,
+    out,
+    split,
+    val_split,
+    all_shapes,
+    parts,
+    epochs,
+    batch_size,
+    lr,
+    lr_step,
+    lr_gamma,
+    feat_size,
+    decoder_hidden,
+    num_points,
+    pointnet_widths,
+    seed,
+    device,
+    resume,
+    progress,
+) -> None:
     """Pre-train the part autoencoder (PointNet encoder, MLP decoder) on every part cloud
     of DATASET's split; its encoder is then used frozen by `partgraph train --geometry pc`."""
     try:
         widths = tuple(int(w) for w in pointnet_widths.split(",") if w.strip())
-        model = PartAEConfig(feat_size=feat_size, decoder_hidden=decoder_hidden,
-                             num_points=num_points, pointnet_widths=widths).to_dict()
+        model = PartAEConfig(
+            feat_size=feat_size,
+            decoder_hidden=decoder_hidden,
+            num_points=num_points,
+            pointnet_widths=widths,
+        ).to_dict()
         config = PretrainConfig(
-            dataset=str(dataset), category=category, out=str(out), split=split,
-            val_split=val_split, clean=not all_shapes, parts=parts, epochs=epochs,
-            batch_size=batch_size, lr=lr, lr_step=lr_step, lr_gamma=lr_gamma, seed=seed,
-            device=device, model=model,
+            dataset=str(dataset),
+            category=category,
+            out=str(out),
+            split=split,
+            val_split=val_split,
+            clean=not all_shapes,
+            parts=parts,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            lr_step=lr_step,
+            lr_gamma=lr_gamma,
+            seed=seed,
+            device=device,
+            model=model,
         )
         if resume and not (Path(out) / CONFIG_FILE).is_file():
             raise click.UsageError(f"--resume: {out} holds no run")
@@ -91,8 +147,9 @@ class _ProgressBar:
             # disable=None: no bar when stderr is not a terminal (logs, CI)
             self._bar = tqdm(unit="step", dynamic_ncols=True, disable=None)
         self._bar.update(1)
-        self._bar.set_postfix(chamfer=f"{losses['chamfer']:.4g}",
-                              total=f"{losses['total']:.4g}", refresh=False)
+        self._bar.set_postfix(
+            chamfer=f"{losses['chamfer']:.4g}", total=f"{losses['total']:.4g}", refresh=False
+        )
 
     def epoch(self, result) -> None:
         if self.enabled and self._bar is not None:

@@ -164,4 +164,3 @@ def detect_relations_command(path, split, json_path, adj_ratio, sym_ratio, all_p
     if json_path is not None:
         write_text_atomic(json_path, edges_json(shape))
         click.echo(f"\nwrote {shape.num_edges()} edges to {json_path}")
-

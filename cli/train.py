@@ -72,9 +72,7 @@ def _threads(threads: int | None) -> None:
     help=f"Loss weight override; names: {', '.join(LossWeights.names())}.",
 )
 @click.option("--max-depth", default=10, show_default=True, help="Decoding depth limit.")
-@click.option(
-    "--all-shapes", is_flag=True, help="Use the full split lists, not the clean subset."
-)
+@click.option("--all-shapes", is_flag=True, help="Use the full split lists, not the clean subset.")
 @click.option("--seed", default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")

@@ -232,9 +232,7 @@ def sym_transform(a: Tensor, b: Tensor, types: Tensor) -> tuple[Tensor, Tensor]:
         types = types[:, None, None]
         rotation = torch.where(types == REF_SYM, refl, torch.where(types == TRANS_SYM, eye, rot))
         t = types[:, :, 0]
-        translation = torch.where(
-            t == REF_SYM, refl_t, torch.where(t == TRANS_SYM, delta, rot_t)
-        )
+        translation = torch.where(t == REF_SYM, refl_t, torch.where(t == TRANS_SYM, delta, rot_t))
     return rotation, translation
 
 

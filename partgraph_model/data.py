@@ -272,7 +272,10 @@ def _long(values) -> Tensor:
 
 
 def _relations(
-    edge_shape: np.ndarray, edges: np.ndarray, nodes: np.ndarray, pairs: np.ndarray,
+    edge_shape: np.ndarray,
+    edges: np.ndarray,
+    nodes: np.ndarray,
+    pairs: np.ndarray,
     keep: np.ndarray,
 ) -> Relations:
     """The relations selected by ``keep`` (E,) bool, renumbered 0..R-1, with their pairs."""

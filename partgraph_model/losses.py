@@ -127,9 +127,7 @@ def _subtree_chamfer_half(
     return total / count.clamp_min(1.0)
 
 
-def symmetry_loss(
-    boxes: Tensor, rel: Relations, cube: CubeSamples, num_shapes: int
-) -> Tensor:
+def symmetry_loss(boxes: Tensor, rel: Relations, cube: CubeSamples, num_shapes: int) -> Tensor:
     """Structure consistency of symmetry relations, subtree-wise -> (B,).
 
     ``boxes`` (N, 10) predicted box of every batch node. For a relation a -> b the
@@ -149,9 +147,7 @@ def symmetry_loss(
     return out.index_add(0, rel.edge_shape, loss)
 
 
-def adjacency_loss(
-    boxes: Tensor, rel: Relations, cube: CubeSamples, num_shapes: int
-) -> Tensor:
+def adjacency_loss(boxes: Tensor, rel: Relations, cube: CubeSamples, num_shapes: int) -> Tensor:
     """Structure consistency of adjacency relations -> (B,): the smallest squared distance
     between samples of the leaf boxes of the two subtrees, summed per shape."""
     out = boxes.new_zeros(num_shapes)

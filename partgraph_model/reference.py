@@ -180,7 +180,5 @@ def reference_losses(
 ) -> dict[str, Tensor]:
     """:func:`shape_losses` of each shape stacked into (B,) tensors (same layout as
     :meth:`StructureNetVAE.losses`); ``eps`` (B, Z)."""
-    per = [
-        shape_losses(model, s, None if eps is None else eps[i]) for i, s in enumerate(shapes)
-    ]
+    per = [shape_losses(model, s, None if eps is None else eps[i]) for i, s in enumerate(shapes)]
     return {name: torch.stack([p[name] for p in per]) for name in LOSS_NAMES}

@@ -81,9 +81,7 @@ def _make_part(
             )
         if copies >= 2:
             mid = (boxes[0].center + boxes[1].center) / 2
-            part.edges.append(
-                Edge(start, start + 1, "REF_SYM", tuple(mid) + tuple(axis_x), 0.0)
-            )
+            part.edges.append(Edge(start, start + 1, "REF_SYM", tuple(mid) + tuple(axis_x), 0.0))
         for k in range(2, copies):
             part.edges.append(Edge(start + k - 2, start + k, "TRANS_SYM", tuple(shift), 0.0))
     n = len(part.children)

@@ -122,8 +122,9 @@ def test_every_fixture_is_written_in_the_format(full):
                 verts = raw_part.subtree_mesh().vertices
                 local = (verts - part.box.center) @ part.box.rotation
                 assert np.all(np.abs(local) <= part.box.size / 2 + 1e-6)
-            raw_json = json.loads((out / f"{category.lower()}_hier" / f"{anno_id}.json")
-                                  .read_text())
+            raw_json = json.loads(
+                (out / f"{category.lower()}_hier" / f"{anno_id}.json").read_text()
+            )
             assert "children" in raw_json and "edges" in raw_json and "box" in raw_json
             assert len(raw_json["box"]) == 12
 
@@ -184,8 +185,11 @@ def test_split_lists_are_consistent(full):
         for split in SPLITS:
             assert all(hashed_split(a) == split for a in lists[split])
             assert set(clean[split]) <= set(lists[split])
-        flagged = {json.loads(line)["anno_id"] for line in (out / "report.jsonl").open()
-                   if json.loads(line)["status"] == "flagged"}
+        flagged = {
+            json.loads(line)["anno_id"]
+            for line in (out / "report.jsonl").open()
+            if json.loads(line)["status"] == "flagged"
+        }
         assert set(sum(clean.values(), [])) == written - flagged
         cat = stats["categories"][category]
         assert cat["splits"]["source"] == "hashed 7:1:2"
@@ -205,8 +209,7 @@ def test_max_children_flags_shapes_and_keeps_them_out_of_the_clean_lists(full, t
     assert stats["total"]["written"] == 30 and stats["total"]["clean"] == 30 - len(flagged)
     for category in CATEGORIES:
         clean = sum((read_split_list(split_list_path(out, category, s, True)) for s in SPLITS), [])
-        every = sum((read_split_list(split_list_path(out, category, s, False)) for s in SPLITS),
-                    [])
+        every = sum((read_split_list(split_list_path(out, category, s, False)) for s in SPLITS), [])
         assert len(every) == len(fixture_ids(category))  # flagged shapes are still listed
         assert not flagged & set(clean)
     for line in report:
@@ -230,12 +233,15 @@ def test_stats_match_the_files(full):
         shapes = [read_shape(out, category, a) for a in fixture_ids(category)]
         cat = stats["categories"][category]
         assert cat["found"] == cat["written"] == len(shapes)
-        assert cat["all"]["avg_parts"] == pytest.approx(np.mean([len(s.parts()) for s in shapes]),
-                                                        abs=1e-4)
-        assert cat["all"]["avg_depth"] == pytest.approx(np.mean([s.depth() for s in shapes]),
-                                                        abs=1e-4)
-        assert cat["all"]["avg_edges"] == pytest.approx(np.mean([s.num_edges() for s in shapes]),
-                                                        abs=1e-4)
+        assert cat["all"]["avg_parts"] == pytest.approx(
+            np.mean([len(s.parts()) for s in shapes]), abs=1e-4
+        )
+        assert cat["all"]["avg_depth"] == pytest.approx(
+            np.mean([s.depth() for s in shapes]), abs=1e-4
+        )
+        assert cat["all"]["avg_edges"] == pytest.approx(
+            np.mean([s.num_edges() for s in shapes]), abs=1e-4
+        )
         types = Counter(e.type for s in shapes for p in s.parts() for e in p.edges)
         assert cat["all"]["edges_per_type"] == {t: types.get(t, 0) for t in EDGE_TYPES}
         labels = Counter(p.full_label for s in shapes for p in s.parts())
@@ -273,13 +279,24 @@ def test_resume_skips_written_shapes_and_overwrite_rebuilds(subset, tmp_path):
 # Other inputs
 
 
-@pytest.mark.skipif(not (SAMPLE.is_dir() and OFFICIAL_SPLITS.is_dir()),
-                    reason="real PartNet sample or official splits not present")
+@pytest.mark.skipif(
+    not (SAMPLE.is_dir() and OFFICIAL_SPLITS.is_dir()),
+    reason="real PartNet sample or official splits not present",
+)
 def test_real_sample_with_official_split(tmp_path):
     root = link_shapes(tmp_path / "root", ["3763"], SAMPLE.parent)
     out = tmp_path / "out"
-    args = ["build-dataset", str(root), "--category", "BOTTLE", "--out", str(out),
-            "--splits", str(OFFICIAL_SPLITS), "--quiet"]
+    args = [
+        "build-dataset",
+        str(root),
+        "--category",
+        "BOTTLE",
+        "--out",
+        str(out),
+        "--splits",
+        str(OFFICIAL_SPLITS),
+        "--quiet",
+    ]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 0, result.output
     assert "1 written" in result.output
@@ -338,11 +355,13 @@ def test_a_shape_of_unknown_category_is_reported(tmp_path):
 
 def test_cli_errors_are_clear(tmp_path):
     runner = CliRunner()
-    result = runner.invoke(cli, ["build-dataset", str(FIXTURES), "--category", "Lamp",
-                                 "--out", str(tmp_path / "o")])
+    result = runner.invoke(
+        cli, ["build-dataset", str(FIXTURES), "--category", "Lamp", "--out", str(tmp_path / "o")]
+    )
     assert result.exit_code == 2 and "no shape of category 'Lamp'" in result.output
-    result = runner.invoke(cli, ["build-dataset", str(FIXTURES), "--out", str(tmp_path / "o"),
-                                 "--shard", "3/3"])
+    result = runner.invoke(
+        cli, ["build-dataset", str(FIXTURES), "--out", str(tmp_path / "o"), "--shard", "3/3"]
+    )
     assert result.exit_code == 2 and "0 <= K < N" in result.output
 
 
@@ -352,10 +371,20 @@ def test_cli_errors_are_clear(tmp_path):
 
 def _start(root: Path, out: Path, workers: int) -> subprocess.Popen:
     code = "from cli.main import cli; cli()"
-    args = [sys.executable, "-c", code, "build-dataset", str(root), "--out", str(out),
-            "--workers", str(workers)]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO)
+    args = [
+        sys.executable,
+        "-c",
+        code,
+        "build-dataset",
+        str(root),
+        "--out",
+        str(out),
+        "--workers",
+        str(workers),
+    ]
+    return subprocess.Popen(
+        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
+    )
 
 
 def _wait_for_written(out: Path, count: int, process: subprocess.Popen) -> None:
@@ -418,8 +447,9 @@ def test_dask_cluster_run_equals_a_local_run(subset, tmp_path):
     distributed = pytest.importorskip("distributed")
     root, reference = subset
     out = tmp_path / "out"
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
         summary = build_dataset(config(root, out, dask_scheduler=cluster.scheduler_address))
     assert summary.written == 6
     assert_same_dataset(out, reference)

@@ -58,7 +58,8 @@ def test_official_split_wins_and_unlisted_ids_fall_back(tmp_path):
     rows = {"train": ["1", "2"], "val": ["3"], "test": ["4"]}
     for split, ids in rows.items():
         (tmp_path / f"Chair.{split}.json").write_text(
-            json.dumps([{"model_id": "m", "anno_id": a} for a in ids]))
+            json.dumps([{"model_id": "m", "anno_id": a} for a in ids])
+        )
     official = load_official_splits(str(tmp_path), "chair")  # case-insensitive category
     assert official == {"1": "train", "2": "train", "3": "val", "4": "test"}
     lists, unlisted = assign_splits(["4", "3", "1", "999"], official)
@@ -70,8 +71,10 @@ def test_official_split_wins_and_unlisted_ids_fall_back(tmp_path):
 
 
 def _chair(children_labels: list[str]) -> Shape:
-    base = Part("chair_base", children=[
-        Part("regular_leg_base", children=[Part(lbl) for lbl in children_labels])])
+    base = Part(
+        "chair_base",
+        children=[Part("regular_leg_base", children=[Part(lbl) for lbl in children_labels])],
+    )
     return Shape(Part("chair", children=[base]), anno_id="1", category="Chair")
 
 

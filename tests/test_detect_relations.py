@@ -84,8 +84,10 @@ def _write_obj(path: Path, named: list[tuple[str, trimesh.Trimesh]], directive="
 
 def _table(tmp_path: Path, directive="o") -> Path:
     named = [("seat", _seat())]
-    named += [(f"leg_{k}", _leg(sx * 0.25, sz * 0.25)) for k, (sx, sz) in
-              enumerate([(-1, -1), (1, -1), (-1, 1), (1, 1)], 1)]
+    named += [
+        (f"leg_{k}", _leg(sx * 0.25, sz * 0.25))
+        for k, (sx, sz) in enumerate([(-1, -1), (1, -1), (-1, 1), (1, 1)], 1)
+    ]
     return _write_obj(tmp_path / "table.obj", named, directive)
 
 

@@ -100,9 +100,7 @@ def test_sym_transforms_map_a_box_onto_its_copy():
         ((params, dist),) = relation_params(a[None].float(), b[None].float(), types, cube)
         assert len(params) == {"REF_SYM": 6, "TRANS_SYM": 3, "ROT_SYM": 7}[kind]
         assert dist < 1e-3
-    ((params, _),) = relation_params(
-        a[None].float(), turned[None].float(), torch.tensor([1]), cube
-    )
+    ((params, _),) = relation_params(a[None].float(), turned[None].float(), torch.tensor([1]), cube)
     assert abs(abs(params[4]) - 1.0) < 1e-5  # the axis is y
     assert params[6] == pytest.approx(np.pi / 2, abs=1e-4)
 

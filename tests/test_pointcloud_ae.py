@@ -30,14 +30,16 @@ from partgraph_model.pointcloud.pretrain import (
 from partgraph_model.pointcloud.toy import make_toy_dataset
 
 POINTS = 256  # fewer than the real 1000 so training tests stay fast
-TINY = PartAEConfig(feat_size=16, num_points=POINTS, pointnet_widths=(16, 32),
-                    decoder_hidden=32).to_dict()
+TINY = PartAEConfig(
+    feat_size=16, num_points=POINTS, pointnet_widths=(16, 32), decoder_hidden=32
+).to_dict()
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    return make_toy_dataset(tmp_path_factory.mktemp("toy"), num_train=4, num_val=2, seed=3,
-                            num_points=POINTS)
+    return make_toy_dataset(
+        tmp_path_factory.mktemp("toy"), num_train=4, num_val=2, seed=3, num_points=POINTS
+    )
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +72,16 @@ def brute_chamfer(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def config(dataset, out, **kw) -> PretrainConfig:
-    args = dict(dataset=str(dataset), category="Chair", out=str(out), epochs=4, batch_size=16,
-                lr=3e-3, device="cpu", model=TINY)
+    args = dict(
+        dataset=str(dataset),
+        category="Chair",
+        out=str(out),
+        epochs=4,
+        batch_size=16,
+        lr=3e-3,
+        device="cpu",
+        model=TINY,
+    )
     args.update(kw)
     return PretrainConfig(**args)
 
@@ -135,8 +145,12 @@ def test_autoencoder_shapes_and_batch_independence():
     torch.testing.assert_close(model.encoder(clouds[2:3]), feat[2:3])
     losses = reconstruction_losses(out, clouds)
     assert set(losses) == {"total", "chamfer", "center", "scale", "world_chamfer"}
-    assert set(reconstruction_losses(out, clouds, world=False)) == {"total", "chamfer",
-                                                                   "center", "scale"}
+    assert set(reconstruction_losses(out, clouds, world=False)) == {
+        "total",
+        "chamfer",
+        "center",
+        "scale",
+    }
     assert all(v.shape == (5,) for v in losses.values())
 
 
@@ -203,7 +217,11 @@ def test_pretraining_reconstructs_fixture_parts_and_checkpoints_load(fixture_dat
     assert results[-1].val["chamfer"] < results[0].val["chamfer"]
     assert results[-1].val["world_chamfer"] < results[0].val["world_chamfer"]
     assert {p.name for p in run.iterdir()} == {
-        "config.json", "metrics.csv", "checkpoint_last.pt", "checkpoint_best.pt"}
+        "config.json",
+        "metrics.csv",
+        "checkpoint_last.pt",
+        "checkpoint_best.pt",
+    }
     assert json.loads((run / "config.json").read_text())["model"]["feat_size"] == 16
     assert len((run / "metrics.csv").read_text().splitlines()) == 7
 
@@ -251,10 +269,29 @@ def test_bad_checkpoints_fail_clearly(tmp_path):
 
 def test_cli_pretrain_parts(dataset, tmp_path):
     run = tmp_path / "run"
-    args = ["pretrain-parts", str(dataset), "--category", "Chair", "--out", str(run),
-            "--epochs", "1", "--feat-size", "16", "--decoder-hidden", "32", "--num-points", "256",
-            "--pointnet-widths", "16,32", "--batch-size", "32", "--device", "cpu",
-            "--no-progress"]
+    args = [
+        "pretrain-parts",
+        str(dataset),
+        "--category",
+        "Chair",
+        "--out",
+        str(run),
+        "--epochs",
+        "1",
+        "--feat-size",
+        "16",
+        "--decoder-hidden",
+        "32",
+        "--num-points",
+        "256",
+        "--pointnet-widths",
+        "16,32",
+        "--batch-size",
+        "32",
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 0, result.output
     assert json.loads(result.output.splitlines()[-1])["epoch"] == 0

@@ -29,16 +29,20 @@ POINTS = 128
 
 def tiny_model(semantics, num_points=POINTS, **kw):
     torch.manual_seed(0)
-    ae = PartAutoencoder(PartAEConfig(feat_size=32, num_points=num_points,
-                                      pointnet_widths=(16, 32), decoder_hidden=64))
+    ae = PartAutoencoder(
+        PartAEConfig(
+            feat_size=32, num_points=num_points, pointnet_widths=(16, 32), decoder_hidden=64
+        )
+    )
     config = pc_model_config(semantics, ae, hidden=32, latent=16, match_points=64, **kw)
     return make_pointcloud_model(config, ae), ae
 
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
-    root = make_toy_dataset(tmp_path_factory.mktemp("toy"), num_train=3, num_val=1, seed=5,
-                            num_points=POINTS)
+    root = make_toy_dataset(
+        tmp_path_factory.mktemp("toy"), num_train=3, num_val=1, seed=5, num_points=POINTS
+    )
     semantics = find_semantics(root, "Chair")
     data = ShapeDataset.from_split(root, "Chair", "train", semantics)
     return root, semantics, pointcloud_dataset(data, root, "Chair", POINTS)
@@ -100,8 +104,9 @@ def test_frozen_part_encoder_stays_frozen_and_losses_fall(toy):
     assert history[-1][0] < 0.6 * history[0][0], history
     assert history[-1][1] < history[0][1], history  # the chamfer geometry term itself
     assert all(torch.equal(v, before[k]) for k, v in model.box_encoder.state_dict().items())
-    assert any(not torch.equal(v, decoder_before[k])
-               for k, v in model.box_decoder.state_dict().items())
+    assert any(
+        not torch.equal(v, decoder_before[k]) for k, v in model.box_decoder.state_dict().items()
+    )
 
 
 def test_batched_losses_equal_per_shape_losses(toy):
@@ -152,8 +157,11 @@ def test_sampled_clouds_have_all_points_and_valid_labels(toy, tmp_path):
                 assert 0 <= edge.part_a < len(part.children) > edge.part_b >= 0
         shape.validate(max_children=MAX_CHILDREN, require_boxes=True)
     files = write_pointcloud_shape(shapes[0], tmp_path)
-    assert [f.name for f in files] == ["sample_0000.json", "sample_0000.ply",
-                                       "sample_0000_points.ply"]
+    assert [f.name for f in files] == [
+        "sample_0000.json",
+        "sample_0000.ply",
+        "sample_0000_points.ply",
+    ]
     tree = json.loads(files[0].read_text())
     assert len(tree["geo"]) == 1000 and len(tree["children"][0]["geo"]) == 1000
     header = files[2].read_bytes()[:400].decode("ascii", "replace")
@@ -189,12 +197,48 @@ def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
         assert result.exit_code == 0, result.output
         return result.output
 
-    run("pretrain-parts", root, "--category", "Chair", "--out", tmp_path / "ae", "--epochs", 1,
-        "--feat-size", 32, "--decoder-hidden", 64, "--pointnet-widths", "16,32",
-        "--num-points", POINTS, "--device", "cpu", "--no-progress")
-    train = ["train", root, "--category", "Chair", "--out", tmp_path / "run", "--epochs", 1,
-             "--batch-size", 4, "--feature-size", 32, "--latent-size", 16, "--device", "cpu",
-             "--no-progress", "--geometry", "pc"]
+    run(
+        "pretrain-parts",
+        root,
+        "--category",
+        "Chair",
+        "--out",
+        tmp_path / "ae",
+        "--epochs",
+        1,
+        "--feat-size",
+        32,
+        "--decoder-hidden",
+        64,
+        "--pointnet-widths",
+        "16,32",
+        "--num-points",
+        POINTS,
+        "--device",
+        "cpu",
+        "--no-progress",
+    )
+    train = [
+        "train",
+        root,
+        "--category",
+        "Chair",
+        "--out",
+        tmp_path / "run",
+        "--epochs",
+        1,
+        "--batch-size",
+        4,
+        "--feature-size",
+        32,
+        "--latent-size",
+        16,
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--geometry",
+        "pc",
+    ]
     missing = runner.invoke(cli, [str(a) for a in train])
     assert missing.exit_code != 0 and "--part-encoder" in missing.output
     run(*train, "--part-encoder", tmp_path / "ae")
@@ -209,21 +253,52 @@ def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
         assert (tmp_path / "samples" / f"{name}_points.ply").is_file()
     assert (tmp_path / "samples" / "preview.png").is_file()
 
-    run("eval", tmp_path / "run", "--split", "val", "--generate", 2, "--points", 64,
-        "--device", "cpu", "--no-progress")
+    run(
+        "eval",
+        tmp_path / "run",
+        "--split",
+        "val",
+        "--generate",
+        2,
+        "--points",
+        64,
+        "--device",
+        "cpu",
+        "--no-progress",
+    )
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert np.isfinite(metrics["reconstruction"]["metrics"]["E_P"])
     assert "clouds" in metrics["reconstruction"]["protocol"]["geometry"]
     assert "mmd_cd" in metrics["generation"]["metrics"]
 
     hier = root / "chair_hier"
-    run("interpolate", tmp_path / "run", hier / "1000.json", hier / "1001.json", "--steps", 2,
-        "--out", tmp_path / "interp", "--device", "cpu")
+    run(
+        "interpolate",
+        tmp_path / "run",
+        hier / "1000.json",
+        hier / "1001.json",
+        "--steps",
+        2,
+        "--out",
+        tmp_path / "interp",
+        "--device",
+        "cpu",
+    )
     assert len(json.loads((tmp_path / "interp" / "step_01.json").read_text())["geo"]) == POINTS
     outside = tmp_path / "lone.json"
     outside.write_text((hier / "1000.json").read_text())
-    bad = runner.invoke(cli, ["reconstruct", str(tmp_path / "run"), str(outside),
-                              "--out", str(tmp_path / "recon"), "--device", "cpu"])
+    bad = runner.invoke(
+        cli,
+        [
+            "reconstruct",
+            str(tmp_path / "run"),
+            str(outside),
+            "--out",
+            str(tmp_path / "recon"),
+            "--device",
+            "cpu",
+        ],
+    )
     assert bad.exit_code != 0 and "needs the part clouds" in bad.output
 
 
@@ -237,15 +312,34 @@ def test_pc_training_resumes_exactly(toy, tmp_path):
     from partgraph_model.train import TrainConfig, train
 
     root = toy[0]
-    ae = PartAEConfig(feat_size=32, num_points=POINTS, pointnet_widths=(16, 32),
-                      decoder_hidden=64).to_dict()
-    pretrain(PretrainConfig(dataset=str(root), category="Chair", out=str(tmp_path / "ae"),
-                            epochs=1, device="cpu", model=ae))
+    ae = PartAEConfig(
+        feat_size=32, num_points=POINTS, pointnet_widths=(16, 32), decoder_hidden=64
+    ).to_dict()
+    pretrain(
+        PretrainConfig(
+            dataset=str(root),
+            category="Chair",
+            out=str(tmp_path / "ae"),
+            epochs=1,
+            device="cpu",
+            model=ae,
+        )
+    )
 
     def cfg(out, epochs):
-        return TrainConfig(dataset=str(root), category="Chair", out=str(tmp_path / out),
-                           epochs=epochs, batch_size=2, feature=32, hidden=32, latent=16,
-                           device="cpu", geometry="pc", part_encoder=str(tmp_path / "ae"))
+        return TrainConfig(
+            dataset=str(root),
+            category="Chair",
+            out=str(tmp_path / out),
+            epochs=epochs,
+            batch_size=2,
+            feature=32,
+            hidden=32,
+            latent=16,
+            device="cpu",
+            geometry="pc",
+            part_encoder=str(tmp_path / "ae"),
+        )
 
     quiet = {"progress": False, "log": lambda _: None}
     train(cfg("full", 2), **quiet)

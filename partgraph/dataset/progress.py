@@ -19,8 +19,13 @@ def _terminal_columns(stream: TextIO) -> int:
 class Progress:
     """Count finished shapes; show them on ``stream`` (stderr by default)."""
 
-    def __init__(self, total: int, quiet: bool = False, stream: TextIO | None = None,
-                 interval_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        total: int,
+        quiet: bool = False,
+        stream: TextIO | None = None,
+        interval_s: float = 10.0,
+    ) -> None:
         self.total, self.quiet, self.interval_s = total, quiet, interval_s
         self.stream = stream or sys.stderr
         self.done = self.failed = 0
@@ -31,9 +36,15 @@ class Progress:
 
             # A pseudo-terminal of width 0 (some CI runners) would get an empty bar.
             sized = _terminal_columns(self.stream) > 0
-            self._bar = tqdm(total=total, unit="shape", file=self.stream, dynamic_ncols=sized,
-                             ncols=None if sized else 100, nrows=None if sized else 24,
-                             desc="build-dataset")
+            self._bar = tqdm(
+                total=total,
+                unit="shape",
+                file=self.stream,
+                dynamic_ncols=sized,
+                ncols=None if sized else 100,
+                nrows=None if sized else 24,
+                desc="build-dataset",
+            )
 
     def update(self, record: dict[str, Any]) -> None:
         self.done += 1
@@ -55,8 +66,10 @@ class Progress:
         percent = 100.0 * self.done / self.total if self.total else 100.0
         eta = (self.total - self.done) / rate if rate > 0 else float("inf")
         eta_text = f"{eta:.0f} s" if eta != float("inf") else "?"
-        return (f"build-dataset: {self.done}/{self.total} shapes ({percent:.0f}%), "
-                f"{rate:.2f} shapes/s, ETA {eta_text}, {self.failed} failed")
+        return (
+            f"build-dataset: {self.done}/{self.total} shapes ({percent:.0f}%), "
+            f"{rate:.2f} shapes/s, ETA {eta_text}, {self.failed} failed"
+        )
 
     def close(self) -> None:
         if self._bar is not None:

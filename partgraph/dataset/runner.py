@@ -26,8 +26,12 @@ from partgraph.dataset.stats import finalize
 from partgraph.io.atomic import TEMP_PREFIX
 from partgraph.io.structurenet import geo_dir, hier_dir
 
-_PRELOAD = ["partgraph.dataset.build", "partgraph.geometry.obb", "partgraph.geometry.sampling",
-            "partgraph.relations.detect"]
+_PRELOAD = [
+    "partgraph.dataset.build",
+    "partgraph.geometry.obb",
+    "partgraph.geometry.sampling",
+    "partgraph.relations.detect",
+]
 
 
 class DaskUnavailableError(RuntimeError):
@@ -69,8 +73,9 @@ def _select(config: BuildConfig) -> tuple[list[ShapeEntry], list[ShapeEntry]]:
             f"no shape of category {config.category!r} under {config.partnet_root}"
         )
     covered = {e.category for e in entries if e.category}
-    covered |= {c for c in {e.category for e in found if e.category}
-                if hier_dir(config.out, c).is_dir()}
+    covered |= {
+        c for c in {e.category for e in found if e.category} if hier_dir(config.out, c).is_dir()
+    }
     chosen = set(entries)
     return entries, [e for e in found if e.category in covered or e in chosen]
 
@@ -83,11 +88,16 @@ def _tasks(config: BuildConfig, entries: list[ShapeEntry]) -> tuple[list[ShapeTa
         if not config.overwrite and is_written(config.out, entry.category, entry.anno_id):
             skipped += 1
             continue
-        tasks.append(ShapeTask(
-            folder=str(entry.folder), anno_id=entry.anno_id, category=entry.category,
-            out=str(config.out), points=config.points,
-            seed=shape_seed(config.seed, entry.anno_id),
-        ))
+        tasks.append(
+            ShapeTask(
+                folder=str(entry.folder),
+                anno_id=entry.anno_id,
+                category=entry.category,
+                out=str(config.out),
+                points=config.points,
+                seed=shape_seed(config.seed, entry.anno_id),
+            )
+        )
     return tasks, skipped
 
 
@@ -96,8 +106,11 @@ def remove_temp_files(out: Path, categories: set[str]) -> int:
     no other process writes into ``out`` (not while shards run)."""
     folders = [out]
     for category in categories:
-        folders += [hier_dir(out, category), geo_dir(out, category),
-                    out / RECORDS_DIR / category.lower()]
+        folders += [
+            hier_dir(out, category),
+            geo_dir(out, category),
+            out / RECORDS_DIR / category.lower(),
+        ]
     removed = 0
     for folder in folders:
         if folder.is_dir():
@@ -174,8 +187,12 @@ def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str,
 
 
 def _stats_config(config: BuildConfig) -> dict[str, Any]:
-    return { "max_children": config.max_children,
-            "points": config.points, "seed": config.seed, "splits": config.splits}
+    return {
+        "max_children": config.max_children,
+        "points": config.points,
+        "seed": config.seed,
+        "splits": config.splits,
+    }
 
 
 def build_dataset(config: BuildConfig) -> BuildSummary:
@@ -205,8 +222,14 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
         progress.close()
     summary.wall_s = time.monotonic() - start
     if not summary.interrupted and config.shard is None:
-        summary.stats = finalize(config.out, covered, config.splits, config.max_children,
-                                 _stats_config(config), wall_s=summary.wall_s)
+        summary.stats = finalize(
+            config.out,
+            covered,
+            config.splits,
+            config.max_children,
+            _stats_config(config),
+            wall_s=summary.wall_s,
+        )
     return summary
 
 
@@ -215,5 +238,4 @@ def merge_dataset(config: BuildConfig) -> dict[str, Any]:
     built). Use the options the shards used; safe to repeat."""
     entries, covered = _select(config)
     remove_temp_files(config.out, {e.category for e in covered if e.category})
-    return finalize(config.out, covered, config.splits, config.max_children,
-                    _stats_config(config))
+    return finalize(config.out, covered, config.splits, config.max_children, _stats_config(config))

@@ -66,8 +66,12 @@ def _averages(shapes: list[Shape]) -> dict[str, Any]:
 
 
 def _report_line(entry: ShapeEntry, status: str, **fields: Any) -> dict[str, Any]:
-    return {"anno_id": entry.anno_id, "category": entry.category or None, "status": status,
-            **fields}
+    return {
+        "anno_id": entry.anno_id,
+        "category": entry.category or None,
+        "status": status,
+        **fields,
+    }
 
 
 def _failure_reason(error: dict[str, Any]) -> str:
@@ -94,8 +98,9 @@ def _read_written(out: Path, category: str, entry: ShapeEntry, disk: _OnDisk) ->
         disk.shapes[entry.anno_id] = read_shape_json(json_path, category)
     except StructureNetFormatError as exc:
         disk.failed_by_reason["unreadable output"] += 1
-        disk.failures[entry.anno_id] = _report_line(entry, "failed", reasons=[f"output: {exc}"],
-                                                    notes=[])
+        disk.failures[entry.anno_id] = _report_line(
+            entry, "failed", reasons=[f"output: {exc}"], notes=[]
+        )
 
 
 def _read_category(out: Path, category: str, entries: list[ShapeEntry]) -> _OnDisk:
@@ -111,8 +116,11 @@ def _read_category(out: Path, category: str, entries: list[ShapeEntry]) -> _OnDi
         elif record is not None and record.get("status") == "failed":
             disk.failed_by_reason[record["error"]["type"]] += 1
             disk.failures[entry.anno_id] = _report_line(
-                entry, "failed", reasons=[_failure_reason(record["error"])],
-                notes=record.get("notes", []))
+                entry,
+                "failed",
+                reasons=[_failure_reason(record["error"])],
+                notes=record.get("notes", []),
+            )
     return disk
 
 
@@ -191,8 +199,9 @@ def _timing(records: list[dict[str, Any]], wall_s: float | None) -> dict[str, An
         "wall_s_last_run": None if wall_s is None else round(wall_s, 3),
         "shapes_timed": shapes,
         "stage_s_total": {k: round(v, 3) for k, v in totals.items()},
-        "stage_s_per_shape": {k: round(v / shapes, 5) if shapes else 0.0
-                              for k, v in totals.items()},
+        "stage_s_per_shape": {
+            k: round(v / shapes, 5) if shapes else 0.0 for k, v in totals.items()
+        },
         "stage_share": {k: round(v / busy, 4) if busy else 0.0 for k, v in totals.items()},
     }
 
@@ -217,15 +226,13 @@ def finalize(
     report: list[dict[str, Any]] = []
     for entry in entries:
         if entry.error is not None:
-            report.append(_report_line(entry, "failed", reasons=[f"scan: {entry.error}"],
-                                       notes=[]))
+            report.append(_report_line(entry, "failed", reasons=[f"scan: {entry.error}"], notes=[]))
         else:
             by_category.setdefault(entry.category, []).append(entry)
     categories: dict[str, dict[str, Any]] = {}
     records: list[dict[str, Any]] = []
     for category, members in sorted(by_category.items()):
-        stats, lines, cat_records = _finalize_category(out, category, members, splits,
-                                                       max_children)
+        stats, lines, cat_records = _finalize_category(out, category, members, splits, max_children)
         categories[category] = stats
         report.extend(lines)
         records.extend(cat_records)

@@ -75,9 +75,7 @@ def _obj_groups(path: Path) -> list[tuple[str, PartMesh]]:
     out = []
     for index, name in enumerate(names):
         # Keep every non-face line so vertex numbering (also relative) is unchanged.
-        text = "\n".join(
-            line for line, o in zip(lines, owner, strict=True) if o in (-1, index)
-        )
+        text = "\n".join(line for line, o in zip(lines, owner, strict=True) if o in (-1, index))
         try:
             mesh = parse_obj(text, str(path))
         except ObjParseError as exc:

@@ -422,8 +422,10 @@ def _candidates_for(
     stops at the first good fit never pays for the frame candidates."""
     if kind == "TRANS_SYM":
         translation = b.centroid - a.centroid
-        yield np.eye(3), translation, float(
-            quick_scores(a, b, [(np.eye(3), translation)], settings.score_points)[0]
+        yield (
+            np.eye(3),
+            translation,
+            float(quick_scores(a, b, [(np.eye(3), translation)], settings.score_points)[0]),
         )
         return
     offset = b.centroid - a.centroid

@@ -125,8 +125,10 @@ class CloudPartEncoder(nn.Module):
         if flat.shape[-1] == width + self.feat_size:
             return flat[..., width:]
         if flat.shape[-1] != width:
-            raise ValueError(f"part rows must have {width} (cloud) or {width + self.feat_size}"
-                             f" (cloud + feature) values, got {flat.shape[-1]}")
+            raise ValueError(
+                f"part rows must have {width} (cloud) or {width + self.feat_size}"
+                f" (cloud + feature) values, got {flat.shape[-1]}"
+            )
         lead = flat.shape[:-1]
         clouds = flat.reshape(-1, self.num_points, 3)
         # Frozen weights and data inputs: nothing upstream needs a gradient, so no graph.
@@ -138,8 +140,9 @@ class CloudPartEncoder(nn.Module):
         """(N, P, 3) clouds -> (N, F) float32 features, on the encoder's device."""
         device = next(self.encoder.parameters()).device
         out = [
-            self.encoder(torch.as_tensor(clouds[i : i + chunk], dtype=torch.float32,
-                                         device=device)).cpu().numpy()
+            self.encoder(torch.as_tensor(clouds[i : i + chunk], dtype=torch.float32, device=device))
+            .cpu()
+            .numpy()
             for i in range(0, len(clouds), chunk)
         ]
         return np.concatenate(out) if out else np.zeros((0, self.feat_size), np.float32)
@@ -177,14 +180,42 @@ def rotations_to_quaternions(rot: Tensor) -> Tensor:
     best = pivots.argmax(dim=-1, keepdim=True)
     s = pivots.clamp_min(1e-12).sqrt() * 2  # 4w, 4x, 4y, 4z for the respective branch
     s0, s1, s2, s3 = s.unbind(-1)
-    q0 = torch.stack([s0 / 4, (m[..., 2, 1] - m[..., 1, 2]) / s0,
-                      (m[..., 0, 2] - m[..., 2, 0]) / s0, (m[..., 1, 0] - m[..., 0, 1]) / s0], -1)
-    q1 = torch.stack([(m[..., 2, 1] - m[..., 1, 2]) / s1, s1 / 4,
-                      (m[..., 0, 1] + m[..., 1, 0]) / s1, (m[..., 0, 2] + m[..., 2, 0]) / s1], -1)
-    q2 = torch.stack([(m[..., 0, 2] - m[..., 2, 0]) / s2, (m[..., 0, 1] + m[..., 1, 0]) / s2,
-                      s2 / 4, (m[..., 1, 2] + m[..., 2, 1]) / s2], -1)
-    q3 = torch.stack([(m[..., 1, 0] - m[..., 0, 1]) / s3, (m[..., 0, 2] + m[..., 2, 0]) / s3,
-                      (m[..., 1, 2] + m[..., 2, 1]) / s3, s3 / 4], -1)
+    q0 = torch.stack(
+        [
+            s0 / 4,
+            (m[..., 2, 1] - m[..., 1, 2]) / s0,
+            (m[..., 0, 2] - m[..., 2, 0]) / s0,
+            (m[..., 1, 0] - m[..., 0, 1]) / s0,
+        ],
+        -1,
+    )
+    q1 = torch.stack(
+        [
+            (m[..., 2, 1] - m[..., 1, 2]) / s1,
+            s1 / 4,
+            (m[..., 0, 1] + m[..., 1, 0]) / s1,
+            (m[..., 0, 2] + m[..., 2, 0]) / s1,
+        ],
+        -1,
+    )
+    q2 = torch.stack(
+        [
+            (m[..., 0, 2] - m[..., 2, 0]) / s2,
+            (m[..., 0, 1] + m[..., 1, 0]) / s2,
+            s2 / 4,
+            (m[..., 1, 2] + m[..., 2, 1]) / s2,
+        ],
+        -1,
+    )
+    q3 = torch.stack(
+        [
+            (m[..., 1, 0] - m[..., 0, 1]) / s3,
+            (m[..., 0, 2] + m[..., 2, 0]) / s3,
+            (m[..., 1, 2] + m[..., 2, 1]) / s3,
+            s3 / 4,
+        ],
+        -1,
+    )
     cands = torch.stack([q0, q1, q2, q3], dim=-2)  # (..., 4, 4)
     q = torch.gather(cands, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -208,7 +239,7 @@ def cloud_boxes(points: Tensor) -> Tensor:
         # points do not tilt them; then the usual covariance.
         x = pts.double()
         dist = (x - x.median(dim=1, keepdim=True).values).norm(dim=-1)  # (K, P)
-        keep = (dist <= torch.quantile(dist, 1.0 - 2 * BOX_TRIM, dim=1, keepdim=True))
+        keep = dist <= torch.quantile(dist, 1.0 - 2 * BOX_TRIM, dim=1, keepdim=True)
         keep = keep.to(x.dtype)[..., None]
         core_mean = (x * keep).sum(1, keepdim=True) / keep.sum(1, keepdim=True)
         centred = (x - core_mean) * keep
@@ -246,9 +277,7 @@ def subsample(flat: Tensor, num_points: int, count: int | None) -> Tensor:
 # Data
 
 
-def attach_clouds(
-    arrays: Any, root: str | os.PathLike, category: str, num_points: int
-) -> Any:
+def attach_clouds(arrays: Any, root: str | os.PathLike, category: str, num_points: int) -> Any:
     """``ShapeArrays`` with ``boxes`` replaced by the flattened npz clouds (N, 3P) float32.
 
     Raises :class:`PointCloudDataError` when the npz is missing, its rows do not match

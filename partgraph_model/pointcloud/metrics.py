@@ -45,8 +45,9 @@ def is_pointcloud_model(model) -> bool:
 
 def _cloud(shape: Shape, part) -> np.ndarray:
     if part.points is None:
-        raise PointCloudDataError(f"shape {shape.name}, part {part.id} ({part.full_label}): "
-                                  "no points")
+        raise PointCloudDataError(
+            f"shape {shape.name}, part {part.id} ({part.full_label}): no points"
+        )
     return np.asarray(part.points, dtype=np.float64)
 
 
@@ -68,8 +69,9 @@ def cloud_geometry_error(inp: Shape, rec: Shape, matching: dict[int, int]) -> fl
     a = [_cloud(inp, in_parts[i]) for i, _ in pairs]
     b = [_cloud(rec, rec_parts[j]) for _, j in pairs]
     if len({x.shape for x in a}) > 1 or len({x.shape for x in b}) > 1:
-        return float(np.mean([euclidean_chamfer(x[None], y[None])[0]
-                              for x, y in zip(a, b, strict=True)]))
+        return float(
+            np.mean([euclidean_chamfer(x[None], y[None])[0] for x, y in zip(a, b, strict=True)])
+        )
     return float(euclidean_chamfer(np.stack(a), np.stack(b)).mean())
 
 
@@ -131,9 +133,7 @@ def protocol_fields(model) -> dict[str, str]:
     return {"geometry": PROTOCOL} if is_pointcloud_model(model) else {}
 
 
-def attach_model_points(
-    model, shapes: Sequence[Shape], root: str | os.PathLike
-) -> list[Shape]:
+def attach_model_points(model, shapes: Sequence[Shape], root: str | os.PathLike) -> list[Shape]:
     """For a point-cloud model, the dataset shapes with their npz clouds attached (needed
     to encode them); shapes of a box model are returned as they are."""
     shapes = list(shapes)

@@ -55,8 +55,11 @@ class PartAEConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PartAEConfig:
-        known = {k: d[k] for k in ("feat_size", "num_points", "pointnet_widths",
-                                   "decoder_hidden") if k in d}
+        known = {
+            k: d[k]
+            for k in ("feat_size", "num_points", "pointnet_widths", "decoder_hidden")
+            if k in d
+        }
         return cls(**known)
 
 

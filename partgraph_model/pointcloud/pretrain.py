@@ -132,9 +132,7 @@ def _shape_part_clouds(
     if points.ndim != 3 or points.shape[2] != 3:
         raise PartDataError(f"shape {anno_id}: npz parts must be (N, P, 3), got {points.shape}")
     if len(points) != len(nodes):
-        raise PartDataError(
-            f"shape {anno_id}: npz has {len(points)} rows for {len(nodes)} nodes"
-        )
+        raise PartDataError(f"shape {anno_id}: npz has {len(points)} rows for {len(nodes)} nodes")
     if num_points is not None and points.shape[1] != num_points:
         raise PartDataError(
             f"shape {anno_id}: clouds have {points.shape[1]} points, expected {num_points}"
@@ -309,9 +307,11 @@ def _train_epoch(
 
 
 def _metrics_text(rows: list[dict[str, Any]]) -> str:
-    columns = ["epoch", "lr", "seconds"] + [f"train_{k}" for k in TRAIN_KEYS] + [
-        f"val_{k}" for k in LOSS_KEYS
-    ]
+    columns = (
+        ["epoch", "lr", "seconds"]
+        + [f"train_{k}" for k in TRAIN_KEYS]
+        + [f"val_{k}" for k in LOSS_KEYS]
+    )
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
@@ -321,8 +321,11 @@ def _metrics_text(rows: list[dict[str, Any]]) -> str:
 
 
 def _metrics_row(result: EpochResult) -> dict[str, Any]:
-    row: dict[str, Any] = {"epoch": result.epoch, "lr": repr(result.lr),
-                           "seconds": f"{result.seconds:.3f}"}
+    row: dict[str, Any] = {
+        "epoch": result.epoch,
+        "lr": repr(result.lr),
+        "seconds": f"{result.seconds:.3f}",
+    }
     row.update({f"train_{k}": repr(v) for k, v in result.train.items()})
     if result.val is not None:
         row.update({f"val_{k}": repr(v) for k, v in result.val.items()})
@@ -336,8 +339,9 @@ def _load_val(config: PretrainConfig, num_points: int) -> PartClouds | None:
     path = split_list_path(config.dataset, config.category, config.val_split, config.clean)
     if not path.is_file() or not read_split_list(path):
         return None
-    return collect_part_clouds(config.dataset, config.category, config.val_split,
-                               config.clean, config.parts, num_points)
+    return collect_part_clouds(
+        config.dataset, config.category, config.val_split, config.clean, config.parts, num_points
+    )
 
 
 def pretrain(
@@ -356,8 +360,14 @@ def pretrain(
     weights = ReconstructionWeights(**config.weights)
     device = resolve_device(config.device)
     run = Path(config.out)
-    train_clouds = collect_part_clouds(config.dataset, config.category, config.split,
-                                       config.clean, config.parts, model_config.num_points)
+    train_clouds = collect_part_clouds(
+        config.dataset,
+        config.category,
+        config.split,
+        config.clean,
+        config.parts,
+        model_config.num_points,
+    )
     val_clouds = _load_val(config, model_config.num_points)
 
     torch.manual_seed(config.seed)

@@ -49,13 +49,22 @@ def sample_box_surfaces(
     return points
 
 
-def _node(label: str, boxes: list, surfaces: dict, children: list[Part] | None = None,
-          edges: list[Edge] | None = None) -> Part:
+def _node(
+    label: str,
+    boxes: list,
+    surfaces: dict,
+    children: list[Part] | None = None,
+    edges: list[Edge] | None = None,
+) -> Part:
     """A part whose box bounds ``boxes`` (its subtree's solids), recorded in ``surfaces``."""
     lo = np.min([c - s / 2 for c, s in boxes], axis=0)
     hi = np.max([c + s / 2 for c, s in boxes], axis=0)
-    part = Part(label, children=children or [], edges=edges or [],
-                box=Box((lo + hi) / 2, hi - lo, np.eye(3)))
+    part = Part(
+        label,
+        children=children or [],
+        edges=edges or [],
+        box=Box((lo + hi) / 2, hi - lo, np.eye(3)),
+    )
     surfaces[id(part)] = boxes
     return part
 
@@ -68,24 +77,38 @@ def toy_chair(anno_id: str, rng: np.random.Generator, num_points: int = 1000) ->
     seat = (np.array([0.0, h + t / 2, 0.0]), np.array([w, t, d]))
     back = (np.array([0.0, h + t + back_h / 2, -d / 2 + t / 2]), np.array([w, back_h, t]))
     legs = [
-        (np.array([sx * (w / 2 - leg / 2), h / 2, sz * (d / 2 - leg / 2)]),
-         np.array([leg, h, leg]))
-        for sx in (-1, 1) for sz in (-1, 1)
+        (np.array([sx * (w / 2 - leg / 2), h / 2, sz * (d / 2 - leg / 2)]), np.array([leg, h, leg]))
+        for sx in (-1, 1)
+        for sz in (-1, 1)
     ]
     surfaces: dict[int, list] = {}  # id(part) -> the solids its cloud samples
     leg_parts = [_node("leg", [b], surfaces) for b in legs]
-    leg_edges = [Edge(0, 2, "REF_SYM", (0, h / 2, legs[0][0][2], 1, 0, 0), 0.0),
-                 Edge(1, 3, "REF_SYM", (0, h / 2, legs[1][0][2], 1, 0, 0), 0.0),
-                 Edge(0, 1, "ADJ", (), 0.1)]
+    leg_edges = [
+        Edge(0, 2, "REF_SYM", (0, h / 2, legs[0][0][2], 1, 0, 0), 0.0),
+        Edge(1, 3, "REF_SYM", (0, h / 2, legs[1][0][2], 1, 0, 0), 0.0),
+        Edge(0, 1, "ADJ", (), 0.1),
+    ]
     s = surfaces
-    base = _node("chair_base", legs, s,
-                 [_node("regular_leg_base", legs, s, leg_parts, leg_edges)])
-    back_part = _node("chair_back", [back], s, [
-        _node("back_surface", [back], s, [_node("back_single_surface", [back], s)])])
-    seat_part = _node("chair_seat", [seat], s, [
-        _node("seat_surface", [seat], s, [_node("seat_single_surface", [seat], s)])])
-    root = _node("chair", [seat, back, *legs], s, [back_part, seat_part, base],
-                 [Edge(0, 1, "ADJ", (), 0.0), Edge(1, 2, "ADJ", (), 0.0)])
+    base = _node("chair_base", legs, s, [_node("regular_leg_base", legs, s, leg_parts, leg_edges)])
+    back_part = _node(
+        "chair_back",
+        [back],
+        s,
+        [_node("back_surface", [back], s, [_node("back_single_surface", [back], s)])],
+    )
+    seat_part = _node(
+        "chair_seat",
+        [seat],
+        s,
+        [_node("seat_surface", [seat], s, [_node("seat_single_surface", [seat], s)])],
+    )
+    root = _node(
+        "chair",
+        [seat, back, *legs],
+        s,
+        [back_part, seat_part, base],
+        [Edge(0, 1, "ADJ", (), 0.0), Edge(1, 2, "ADJ", (), 0.0)],
+    )
     shape = Shape(root, anno_id=anno_id, category="Chair")
     for part in shape.parts():
         points = sample_box_surfaces(surfaces[id(part)], num_points, rng)
