@@ -15,6 +15,8 @@ from partgraph.dataset import (
     merge_dataset,
     parse_shard,
 )
+from partgraph.dataset.config import DEFAULT_SHAPE_TIMEOUT_S
+from partgraph.dataset.fingerprint import BuildRefusedError
 from partgraph.dataset.splits import SplitFileError
 from partgraph.dataset.stats import REPORT_FILE, STATS_FILE
 
@@ -86,6 +88,31 @@ def _print_totals(stats: dict, out: Path) -> None:
     help="Run seed; each shape samples with a seed from (seed, anno_id).",
 )
 @click.option(
+    "--adj-ratio",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="Adjacency: smallest surface distance below this x the pair's mean"
+    " bounding-sphere radius.",
+)
+@click.option(
+    "--sym-ratio",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="Symmetry: fitting error (largest point-to-surface distance between the mapped"
+    " part and its partner, both ways) below this x the pair's mean bounding-sphere radius.",
+)
+@click.option(
+    "--shape-timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=DEFAULT_SHAPE_TIMEOUT_S,
+    show_default=True,
+    metavar="SECONDS",
+    help="A shape taking longer is recorded as failed ('timeout after N s'), its worker"
+    " replaced; a rerun retries it.",
+)
+@click.option(
     "--shard",
     callback=_shard,
     default=None,
@@ -106,7 +133,12 @@ def _print_totals(stats: dict, out: Path) -> None:
     help="Run the shapes on this Dask cluster (workers must see PARTNET_ROOT and"
     " --out at the same paths).",
 )
-@click.option("--overwrite", is_flag=True, help="Rebuild shapes that are already written.")
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    help="Rebuild every shape, also those already written (needed to change the"
+    " settings of an existing --out).",
+)
 @click.option("--quiet", "-q", is_flag=True, help="No progress output.")
 def build_dataset_command(
     partnet_root: Path,
@@ -117,6 +149,9 @@ def build_dataset_command(
     max_children: int,
     points: int,
     seed: int,
+    adj_ratio: float,
+    sym_ratio: float,
+    shape_timeout: float,
     shard: tuple[int, int] | None,
     merge: bool,
     dask_scheduler: str | None,
@@ -128,7 +163,9 @@ def build_dataset_command(
 
     Every shape gets minimum-volume boxes and surface samples for every node and
     relation edges between siblings. Already written shapes are skipped (resume);
-    bad shapes are listed in report.jsonl and never stop the run.
+    bad shapes are listed in report.jsonl and never stop the run. A folder records
+    the settings it was built with: a run with other settings is refused (use
+    --overwrite or a new --out), and so is a second run on the same --out at once.
     """
     if merge and shard is not None:
         raise click.UsageError("--merge combines every shard; leave out --shard")
@@ -142,6 +179,9 @@ def build_dataset_command(
             max_children=max_children,
             points=points,
             seed=seed,
+            adj_ratio=adj_ratio,
+            sym_ratio=sym_ratio,
+            shape_timeout=shape_timeout,
             shard=shard,
             dask_scheduler=dask_scheduler,
             overwrite=overwrite,
@@ -151,6 +191,8 @@ def build_dataset_command(
             _print_totals(merge_dataset(config), out)
             return
         summary = build_dataset(config)
+    except BuildRefusedError as exc:
+        raise click.ClickException(str(exc)) from None
     except (BuildConfigError, SplitFileError) as exc:
         raise click.UsageError(str(exc)) from None
     except DaskUnavailableError as exc:

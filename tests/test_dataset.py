@@ -23,6 +23,7 @@ from click.testing import CliRunner
 from cli.main import cli
 from partgraph.dataset import BuildConfig, DaskUnavailableError, build_dataset, merge_dataset
 from partgraph.dataset.build import RECORDS_DIR
+from partgraph.dataset.fingerprint import BuildRefusedError
 from partgraph.dataset.splits import hashed_split
 from partgraph.fixtures import BAD_KINDS, write_bad_shape
 from partgraph.hierarchy import EDGE_TYPES
@@ -202,7 +203,11 @@ def test_split_lists_are_consistent(full):
 def test_max_children_flags_shapes_and_keeps_them_out_of_the_clean_lists(full, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(full[0], out)
-    stats = merge_dataset(config(FIXTURES, out, max_children=3))  # rewrites lists from disk
+    # max_children is part of the fingerprint: a merge under another value is refused ...
+    with pytest.raises(BuildRefusedError, match=r"max_children: 10 \(folder\) -> 3"):
+        merge_dataset(config(FIXTURES, out, max_children=3))
+    # ... and --overwrite rebuilds the folder under it.
+    stats = build_dataset(config(FIXTURES, out, max_children=3, overwrite=True, workers=2)).stats
     report = [json.loads(line) for line in (out / "report.jsonl").open()]
     flagged = {r["anno_id"] for r in report if r["status"] == "flagged"}
     assert flagged and stats["total"]["flagged"] == len(flagged)

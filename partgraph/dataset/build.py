@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from partgraph.dataset.config import ShapeTask
+from partgraph.dataset.config import RECORDS_DIR, ShapeTask
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_shape
 from partgraph.hierarchy import Box, Part, Shape
@@ -31,8 +31,6 @@ from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write
 from partgraph.relations.detect import RelationConfig, annotate_relations
 
 STAGES: tuple[str, ...] = ("read", "box", "sample", "relations", "write")
-RECORDS_DIR = ".partgraph-build"
-"""Folder under the output root holding one build record per shape (status, notes, timing)."""
 
 
 class StageError(Exception):
@@ -98,9 +96,9 @@ def sample_stage(shape: Shape, count: int, seed: int) -> None:
         part.points = points[part.id]
 
 
-def relations_stage(shape: Shape) -> None:
+def relations_stage(shape: Shape, task: ShapeTask) -> None:
     """Set ``part.edges`` on every parent: relations between its children."""
-    annotate_relations(shape, RelationConfig())
+    annotate_relations(shape, RelationConfig(adj_ratio=task.adj_ratio, sym_ratio=task.sym_ratio))
 
 
 def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
@@ -147,22 +145,39 @@ def _remove_stale(task: ShapeTask) -> None:
         path.unlink(missing_ok=True)
 
 
-def process_shape(task: ShapeTask) -> dict[str, Any]:
-    """Run every stage on one shape and write it; return its build record.
-
-    The record: ``anno_id``, ``category``, ``status`` (``written`` or ``failed``),
-    ``notes`` (what the reader tolerated), ``error`` (stage, type, node, reason; None
-    when written), ``timing`` (seconds per stage), ``nodes``.
-    """
-    record: dict[str, Any] = {
+def _new_record(task: ShapeTask) -> dict[str, Any]:
+    return {
         "anno_id": task.anno_id,
         "category": task.category,
+        "fingerprint": task.fingerprint,
         "status": "written",
         "notes": [],
         "error": None,
         "timing": {},
         "nodes": 0,
     }
+
+
+def record_failure(task: ShapeTask, kind: str, reason: str) -> dict[str, Any]:
+    """Record ``task`` as failed outside :func:`process_shape` (its worker timed out or
+    died): remove its stale files, write and return the record."""
+    record = _new_record(task)
+    record["status"] = "failed"
+    record["error"] = {"stage": "worker", "type": kind, "node": None, "reason": reason}
+    _remove_stale(task)
+    write_record(task.out, record)
+    return record
+
+
+def process_shape(task: ShapeTask) -> dict[str, Any]:
+    """Run every stage on one shape and write it; return its build record.
+
+    The record: ``anno_id``, ``category``, ``fingerprint`` (digest of the build
+    settings), ``status`` (``written`` or ``failed``), ``notes`` (what the reader
+    tolerated), ``error`` (stage, type, node, reason; None when written), ``timing``
+    (seconds per stage), ``nodes``.
+    """
+    record = _new_record(task)
     timing = record["timing"]
     shape: Shape | None = None
 
@@ -183,7 +198,7 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
         stage = "sample"
         run("sample", lambda: sample_stage(shape, task.points, task.seed))
         stage = "relations"
-        run("relations", lambda: relations_stage(shape))
+        run("relations", lambda: relations_stage(shape, task))
         stage = "write"
         run("write", lambda: write_stage(shape, task.out, record))
     except ImportError:

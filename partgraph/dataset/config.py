@@ -10,6 +10,7 @@ same bytes.
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,6 +19,12 @@ from partgraph.hierarchy import MAX_CHILDREN
 ALL_CATEGORIES = "all"
 BUNDLED_SPLITS = "bundled"
 """``--splits bundled``: PartNet's official split files shipped inside the package."""
+RECORDS_DIR = ".partgraph-build"
+"""Folder under the output root for build bookkeeping: one record per shape, the
+fingerprint, run files and locks."""
+DEFAULT_SHAPE_TIMEOUT_S = 600.0
+"""``--shape-timeout`` default: far above any real shape (the heaviest take seconds),
+short enough that a stuck one does not hold a worker for hours."""
 
 
 class BuildConfigError(ValueError):
@@ -59,6 +66,9 @@ class BuildConfig:
 
     ``splits`` is None (hashed 7:1:2 split), :data:`BUNDLED_SPLITS`, or a folder of
     PartNet ``<Cat>.{train,val,test}.json`` files. ``workers`` None means all cores.
+    ``adj_ratio`` / ``sym_ratio``: relation thresholds (fractions of the pair's mean
+    bounding-sphere radius). ``shape_timeout``: seconds a shape may take before its
+    worker is replaced and the shape recorded as failed (None: no limit).
     """
 
     partnet_root: Path
@@ -69,6 +79,9 @@ class BuildConfig:
     max_children: int = MAX_CHILDREN
     points: int = 1000
     seed: int = 0
+    adj_ratio: float = 0.05
+    sym_ratio: float = 0.05
+    shape_timeout: float | None = DEFAULT_SHAPE_TIMEOUT_S
     shard: tuple[int, int] | None = None
     dask_scheduler: str | None = None
     overwrite: bool = False
@@ -81,6 +94,12 @@ class BuildConfig:
             raise BuildConfigError(f"--points must be at least 1, got {self.points}")
         if self.max_children < 1:
             raise BuildConfigError(f"--max-children must be at least 1, got {self.max_children}")
+        for name in ("adj_ratio", "sym_ratio"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise BuildConfigError(f"--{name.replace('_', '-')} must be positive, got {value}")
+        if self.shape_timeout is not None and not self.shape_timeout > 0:
+            raise BuildConfigError(f"--shape-timeout must be positive, got {self.shape_timeout}")
         if self.workers is not None and self.workers < 1:
             raise BuildConfigError(f"--workers must be at least 1, got {self.workers}")
         if self.shard is not None:
@@ -103,3 +122,7 @@ class ShapeTask:
     out: str
     points: int
     seed: int
+    adj_ratio: float = 0.05
+    sym_ratio: float = 0.05
+    fingerprint: str = ""
+    """Digest of the build settings, stored in the shape's build record."""

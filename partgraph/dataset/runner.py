@@ -9,29 +9,36 @@ files are computed from the files (timing in ``stats.json`` aside).
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import signal
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from partgraph.dataset.build import RECORDS_DIR, is_written, process_shape
-from partgraph.dataset.config import BuildConfig, BuildConfigError, ShapeTask, shape_seed
+from partgraph.dataset.build import is_written, process_shape, read_record
+from partgraph.dataset.config import (
+    RECORDS_DIR,
+    BuildConfig,
+    BuildConfigError,
+    ShapeTask,
+    shape_seed,
+)
+from partgraph.dataset.fingerprint import (
+    build_settings,
+    check_merge,
+    check_settings,
+    record_settings,
+    settings_changed,
+    settings_digest,
+)
+from partgraph.dataset.lock import BuildLock
+from partgraph.dataset.pool import ShapePool, largest_first
 from partgraph.dataset.progress import Progress
 from partgraph.dataset.scan import ShapeEntry, in_shard, scan_shapes, select
 from partgraph.dataset.stats import finalize
 from partgraph.io.atomic import TEMP_PREFIX
 from partgraph.io.structurenet import geo_dir, hier_dir
-
-_PRELOAD = [
-    "partgraph.dataset.build",
-    "partgraph.geometry.obb",
-    "partgraph.geometry.sampling",
-    "partgraph.relations.detect",
-]
 
 
 class DaskUnavailableError(RuntimeError):
@@ -80,7 +87,9 @@ def _select(config: BuildConfig) -> tuple[list[ShapeEntry], list[ShapeEntry]]:
     return entries, [e for e in found if e.category in covered or e in chosen]
 
 
-def _tasks(config: BuildConfig, entries: list[ShapeEntry]) -> tuple[list[ShapeTask], int]:
+def _tasks(
+    config: BuildConfig, entries: list[ShapeEntry], digest: str
+) -> tuple[list[ShapeTask], int]:
     tasks, skipped = [], 0
     for entry in in_shard(entries, config.shard):
         if entry.error is not None:
@@ -96,6 +105,9 @@ def _tasks(config: BuildConfig, entries: list[ShapeEntry]) -> tuple[list[ShapeTa
                 out=str(config.out),
                 points=config.points,
                 seed=shape_seed(config.seed, entry.anno_id),
+                adj_ratio=config.adj_ratio,
+                sym_ratio=config.sym_ratio,
+                fingerprint=digest,
             )
         )
     return tasks, skipped
@@ -129,29 +141,6 @@ def _in_process(tasks: list[ShapeTask]) -> Iterator[dict[str, Any]]:
         yield process_shape(task)
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C reaches the whole process group; only the parent decides what to do.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _process_pool(tasks: list[ShapeTask], workers: int) -> Iterator[dict[str, Any]]:
-    methods = multiprocessing.get_all_start_methods()
-    # forkserver: workers start from a clean, single-threaded server (fork from a
-    # threaded parent, e.g. one running Dask or tqdm, can deadlock).
-    context = multiprocessing.get_context("forkserver" if "forkserver" in methods else None)
-    if "forkserver" in methods:
-        context.set_forkserver_preload(_PRELOAD)
-    pool = context.Pool(workers, initializer=_ignore_sigint)
-    try:
-        yield from pool.imap_unordered(process_shape, tasks, chunksize=1)
-        pool.close()
-    except BaseException:
-        pool.terminate()  # Ctrl-C or a closed consumer: stop now, files are atomic
-        raise
-    finally:
-        pool.join()
-
-
 def _dask(tasks: list[ShapeTask], address: str) -> Iterator[dict[str, Any]]:
     try:
         from distributed import Client, as_completed
@@ -179,7 +168,9 @@ def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str,
     if config.dask_scheduler:
         return _dask(tasks, config.dask_scheduler)
     workers = min(config.workers or default_workers(), len(tasks))
-    return _in_process(tasks) if workers == 1 else _process_pool(tasks, workers)
+    if workers == 1 and config.shape_timeout is None:
+        return _in_process(tasks)  # nothing to time out: no worker process needed
+    return ShapePool(workers, config.shape_timeout).run(largest_first(tasks))
 
 
 # ---------------------------------------------------------------------------
@@ -191,6 +182,8 @@ def _stats_config(config: BuildConfig) -> dict[str, Any]:
         "max_children": config.max_children,
         "points": config.points,
         "seed": config.seed,
+        "adj_ratio": config.adj_ratio,
+        "sym_ratio": config.sym_ratio,
         "splits": config.splits,
     }
 
@@ -205,7 +198,37 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
     """
     start = time.monotonic()
     entries, covered = _select(config)
-    tasks, skipped = _tasks(config, entries)
+    with BuildLock(config.out, config.shard):
+        settings = build_settings(config)
+        check_settings(config, settings)
+        _check_overwrite_covers(config, entries, covered)
+        record_settings(config, settings)
+        return _build_locked(config, entries, covered, settings_digest(settings), start)
+
+
+def _check_overwrite_covers(
+    config: BuildConfig, entries: list[ShapeEntry], covered: list[ShapeEntry]
+) -> None:
+    """``--overwrite`` with new settings must rebuild every category in the folder, or
+    the ones it leaves would keep the old settings under the new fingerprint."""
+    if not config.overwrite or not settings_changed(config.out, build_settings(config)):
+        return
+    left = sorted({e.category for e in covered} - {e.category for e in entries})
+    if left:
+        raise BuildConfigError(
+            f"--overwrite with new settings would leave {', '.join(left)} in --out"
+            f" {config.out} built with the old ones: add --category all, or choose a new --out"
+        )
+
+
+def _build_locked(
+    config: BuildConfig,
+    entries: list[ShapeEntry],
+    covered: list[ShapeEntry],
+    digest: str,
+    start: float,
+) -> BuildSummary:
+    tasks, skipped = _tasks(config, entries, digest)
     summary = BuildSummary(selected=len(entries), to_process=len(tasks), skipped=skipped)
     if config.shard is None:
         remove_temp_files(config.out, {e.category for e in entries if e.category})
@@ -237,5 +260,10 @@ def merge_dataset(config: BuildConfig) -> dict[str, Any]:
     """Write the dataset-wide files from what every shard left on disk (no shape is
     built). Use the options the shards used; safe to repeat."""
     entries, covered = _select(config)
-    remove_temp_files(config.out, {e.category for e in covered if e.category})
-    return finalize(config.out, covered, config.splits, config.max_children, _stats_config(config))
+    with BuildLock(config.out):
+        records = (read_record(config.out, e.category, e.anno_id) for e in covered if e.category)
+        check_merge(config.out, build_settings(config), (r for r in records if r))
+        remove_temp_files(config.out, {e.category for e in covered if e.category})
+        return finalize(
+            config.out, covered, config.splits, config.max_children, _stats_config(config)
+        )
