@@ -20,6 +20,7 @@ from partgraph.relations.meshfile import read_mesh_parts, split_components
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "partnet" / "data_v0"
 SHAPES = sorted(p for p in FIXTURES.glob("*") if (p / "ground_truth.json").is_file())
+READABLE_EDGE_KEYS = {"id_a", "id_b", "label_a", "label_b", "measure", "threshold", "ratio"}
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +122,9 @@ def test_cli_multi_object_obj(tmp_path):
     trans = {(e["part_a"], e["part_b"]) for e in edges if e["type"] == "TRANS_SYM"}
     assert trans == {(i, j) for i in range(1, 5) for j in range(i + 1, 5)}
     for e in edges:
-        assert set(e) == {"part_a", "part_b", "type", "params", "dist"}
+        # The keys of StructureNet's layout stay; the readable ones sit beside them.
+        assert {"part_a", "part_b", "type", "params", "dist"} <= set(e)
+        assert set(e) == {"part_a", "part_b", "type", "params", "dist"} | READABLE_EDGE_KEYS
 
 
 def test_cli_glb_scene_nodes(tmp_path):
@@ -186,3 +189,108 @@ def test_cli_broken_partnet_folder(tmp_path):
     result = CliRunner().invoke(cli, ["detect-relations", str(tmp_path)])
     assert result.exit_code != 0
     assert "result_after_merging.json" in result.output and "Traceback" not in result.output
+
+
+# ---------------------------------------------------------------------------
+# Readable output: node ids, measures, thresholds, ratios
+
+
+@pytest.fixture(scope="module")
+def chair_run(tmp_path_factory):
+    """detect-relations on the fixture chair 910000: (table text, JSON document)."""
+    out = tmp_path_factory.mktemp("chair") / "edges.json"
+    folder = FIXTURES / "910000"
+    result = CliRunner().invoke(cli, ["detect-relations", str(folder), "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    return result.output, json.loads(out.read_text())
+
+
+def test_json_adds_ids_labels_thresholds(chair_run):
+    _, data = chair_run
+    assert data["schema"] == 1 and data["shape"] == "910000"
+    assert data["thresholds"] == {"adj_ratio": 0.05, "sym_ratio": 0.05, "same_label_only": True}
+    assert "part_a" in data["index_note"] and "children" in data["index_note"]
+    shape = read_partnet_shape(FIXTURES / "910000")
+    parts = shape.parts()
+    for key, parent in data["parents"].items():
+        assert parent["children"] == [c.id for c in parts[int(key)].children]
+        assert parent["child_labels"] == [parts[i].label for i in parent["children"]]
+        for e in parent["edges"]:
+            assert e["id_a"] == parent["children"][e["part_a"]]
+            assert e["id_b"] == parent["children"][e["part_b"]]
+            assert (e["label_a"], e["label_b"]) == (parts[e["id_a"]].label, parts[e["id_b"]].label)
+            assert e["measure"] == ("distance" if e["type"] == "ADJ" else "fit_error")
+            assert e["threshold"] > 0 and 0 <= e["ratio"] < 1
+            assert e["ratio"] == pytest.approx(e["dist"] / e["threshold"], rel=1e-12)
+
+
+def test_thresholds_match_the_detector(chair_run):
+    """The shown threshold is the one detection used: ratio x the mean radius of the
+    two prepared parts (prepare_part's clean-up and bounding sphere)."""
+    from partgraph.relations.features import prepare_part
+
+    _, data = chair_run
+    parts = read_partnet_shape(FIXTURES / "910000").parts()
+    for parent in data["parents"].values():
+        for e in parent["edges"]:
+            ra, rb = (prepare_part(parts[i].subtree_mesh()).radius for i in (e["id_a"], e["id_b"]))
+            assert e["threshold"] == pytest.approx(0.05 * (ra + rb) / 2, rel=1e-12)
+
+
+def test_table_names_parts_by_node_id(chair_run):
+    output, data = chair_run
+    assert output.startswith("parent 0 chair (5 children, 8 edges)\n")
+    assert "  #13 leg            #14 leg            ROT_SYM    fit error" in output
+    assert "  #1 chair_back   #8 chair_seat   ADJ        distance" in output
+    header = "type       measure       value  threshold  ratio  params"
+    assert output.count(header) == sum(1 for p in data["parents"].values() if p["edges"])
+    assert output.count("ids: 'parent N' and '#N' are node ids") == 1
+    assert "parent 1 chair/chair_back (2 children, 1 edge)\n" in output
+    assert "1 edges" not in output and "wrote 52 edges to" in output
+
+
+def test_table_ratio_column(chair_run):
+    """A near-threshold edge shows its ratio (0.60 here), not only a small distance."""
+    output, _ = chair_run
+    row = next(line for line in output.splitlines() if line.startswith("  #11 chair_base  #21"))
+    assert row.split()[-3:] == ["1.49e-02", "2.48e-02", "0.60"]
+
+
+def test_single_child_parents_get_a_line(chair_run):
+    output, data = chair_run
+    single = [k for k, p in data["parents"].items() if len(p["children"]) == 1]
+    assert single
+    for key in single:
+        label = data["parents"][key]["label"]
+        assert f"parent {key} {label} (1 child: no sibling relations)" in output
+
+
+def test_one_edge_is_singular(tmp_path):
+    path = _write_obj(tmp_path / "two.obj", [("seat", _seat()), ("leg", _leg(0.25, 0.25))])
+    result = CliRunner().invoke(cli, ["detect-relations", str(path), "--json", str(tmp_path / "e")])
+    assert result.exit_code == 0, result.output
+    assert "(2 children, 1 edge)" in result.output and "wrote 1 edge to" in result.output
+
+
+def test_dataset_root_gets_a_hint():
+    root = FIXTURES.parent
+    result = CliRunner().invoke(cli, ["detect-relations", str(root)])
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    assert "result_after_merging.json" in result.output
+    assert f"holds {len(SHAPES)} PartNet shape folders" in result.output
+    assert f"partgraph detect-relations {FIXTURES / '910000'}" in result.output
+
+
+def test_built_dataset_gets_a_hint(tmp_path):
+    (tmp_path / "chair_hier").mkdir()
+    result = CliRunner().invoke(cli, ["detect-relations", str(tmp_path)])
+    assert result.exit_code != 0
+    assert "built dataset (chair_hier/)" in result.output
+    assert "one raw PartNet shape folder" in result.output
+
+
+def test_sym_ratio_help_says_what_the_error_is():
+    result = CliRunner().invoke(cli, ["detect-relations", "--help"])
+    assert result.exit_code == 0
+    text = " ".join(result.output.split())
+    assert "fit error: the largest distance from one part, mapped by the symmetry" in text
