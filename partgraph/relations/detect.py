@@ -12,7 +12,9 @@ Rules (StructureNet paper; FORMATS.md for the params):
 * ``REF_SYM``, ``ROT_SYM``, ``TRANS_SYM``: a transform of that type maps a onto b
   with fitting error < ``sym_ratio`` x the same mean radius; ``dist`` = the error
   (shape units; :func:`partgraph.relations.symmetry.fitting_error`). By default
-  only children with the same label are tested (``same_label_only``).
+  only children with the same label are tested (``same_label_only``). Pairs are
+  dropped before any fit only by necessary conditions of this rule
+  (:func:`could_be_symmetric`).
 
 Edges come sorted by (part_a, part_b, type in :data:`EDGE_TYPES` order), so the
 output is deterministic. Children without geometry get no edges.
@@ -71,16 +73,14 @@ def symmetry_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) ->
 
 
 def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bool:
-    """Cheap necessary test: a mirrored, rotated or moved copy has the same
-    bounding-sphere radius, area and principal spreads. The tolerances are loose
-    (the fitting error, a high percentile, lets a small part of the surface
-    disagree); pairs outside them skip the transform search."""
-    if abs(a.radius - b.radius) > 2.0 * threshold:
+    """Sound pre-filter: False only when no rigid motion or mirror can map a within
+    ``threshold`` of b both ways (two-way Hausdorff distance). The bounding-sphere
+    radius moves by at most that distance, and the hulls' mean width, area and
+    volume obey Steiner's bounds (:mod:`partgraph.geometry.hull`). Pairs that fail
+    skip the transform search; every pair that passes is fitted."""
+    if abs(a.radius - b.radius) > threshold:
         return False
-    if abs(a.area - b.area) > 0.2 * max(a.area, b.area):
-        return False
-    tolerance = 0.1 * max(a.spreads[0], b.spreads[0]) + 2.0 * threshold
-    return bool(np.all(np.abs(a.spreads - b.spreads) <= tolerance))
+    return a.hull.may_be_within(b.hull, threshold)
 
 
 def pair_relations(

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.distance import bounding_sphere, mesh_bvh
+from partgraph.geometry.hull import HullMeasures, hull_measures
 from partgraph.geometry.mesh import clean_mesh, triangle_areas
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_surface
@@ -60,15 +61,13 @@ def principal_frame(covariance: np.ndarray) -> np.ndarray:
 class PartGeometry:
     """Cached geometry of one part (see the module docstring). Lengths in shape units.
 
-    Always computed: the cleaned ``mesh``, ``area``, area-weighted ``centroid``,
-    ``spreads`` and the bounding sphere (``sphere_center``, ``radius``). ``spreads``
-    (3,) are the standard deviations of the surface along its principal axes,
-    largest first: like ``area`` and ``radius`` they are unchanged by any rigid
-    motion or mirror, so two parts whose values differ cannot be symmetric.
+    Always computed: the cleaned ``mesh``, ``area``, area-weighted ``centroid`` and
+    the bounding sphere (``sphere_center``, ``radius``).
 
-    Computed on first use (most parts never enter a symmetry test): ``frames``,
-    (rotation (3, 3), extents (3,)) pairs for the principal axes and the fitted
-    box, the extents being the ranges of the vertices along the frame's axes;
+    Computed on first use (most parts never enter a symmetry test): the ``hull``
+    measures (a sound symmetry pre-filter), ``frames``, (rotation (3, 3), extents
+    (3,)) pairs for the principal axes and the fitted box, the extents being the
+    ranges of the vertices along the frame's axes;
     ``samples`` (S, 3) with unit ``normals`` (S, 3) and their KD-``tree``; the exact
     point-to-surface and surface-to-surface query structures.
     """
@@ -78,8 +77,6 @@ class PartGeometry:
     ) -> None:
         self.mesh = mesh
         self.area, self.centroid, self._covariance = surface_moments(mesh)
-        values = np.sort(np.linalg.eigvalsh(self._covariance))[::-1]
-        self.spreads = np.sqrt(np.clip(values, 0.0, None))
         center, radius = bounding_sphere(mesh.vertices)
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
@@ -89,6 +86,11 @@ class PartGeometry:
         self._scene = None
         self._bvh = None
         self._origin = mesh.vertices.mean(axis=0)
+
+    @cached_property
+    def hull(self) -> HullMeasures:
+        """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
+        return hull_measures(self.mesh.vertices)
 
     @cached_property
     def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:

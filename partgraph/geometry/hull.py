@@ -1,0 +1,99 @@
+"""Convex-hull measures that bound the Hausdorff distance between two shapes from below.
+
+For convex bodies K, L with ``L`` inside ``K`` grown by r (the Minkowski sum with
+a ball of radius r), monotonicity and Steiner's formula give
+
+* mean width:   ``w(L) <= w(K) + 2 r``;
+* surface area: ``S(L) <= S(K) + 2 M(K) r + 4 pi r^2``;
+* volume:       ``V(L) <= V(K) + S(K) r + M(K) r^2 + 4/3 pi r^3``;
+
+with ``M = 2 pi w`` the integrated mean curvature. When a rigid motion (mirrors
+included) maps part a within distance r of part b and back (two-way Hausdorff
+distance r), the hull of each lies in the other's hull grown by r, so these hold
+both ways. A pair that violates one of them at r = threshold cannot be within the
+threshold: a sound pre-filter for the symmetry tests. All three are invariant
+under rigid motions and mirrors, and depend on the surface only through its hull.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+
+@dataclass(frozen=True)
+class HullMeasures:
+    """``volume`` (units^3), ``area`` (units^2) and ``mean_width`` (units) of the convex
+    hull of a point set. Flat sets have volume 0 and twice their polygon's area."""
+
+    volume: float
+    area: float
+    mean_width: float
+
+    def may_be_within(self, other: HullMeasures, r: float) -> bool:
+        """False when no two shapes with these hulls are within Hausdorff distance
+        ``r`` of each other (after any rigid motion); True otherwise (maybe)."""
+        return _fits_in(self, other, r) and _fits_in(other, self, r)
+
+
+def _fits_in(inner: HullMeasures, outer: HullMeasures, r: float) -> bool:
+    """Whether ``inner``'s measures allow it inside ``outer`` grown by ``r``; a relative
+    slack of 1e-9 absorbs rounding."""
+    curvature = 2.0 * math.pi * outer.mean_width
+    bounds = (
+        (inner.mean_width, outer.mean_width + 2.0 * r),
+        (inner.area, outer.area + 2.0 * curvature * r + 4.0 * math.pi * r**2),
+        (
+            inner.volume,
+            outer.volume + outer.area * r + curvature * r**2 + 4.0 / 3.0 * math.pi * r**3,
+        ),
+    )
+    return all(value <= bound * (1.0 + 1e-9) + 1e-12 for value, bound in bounds)
+
+
+def _mean_width_3d(hull: ConvexHull) -> float:
+    """Mean width of a 3-D hull: ``sum over edges of length x exterior angle / (4 pi)``.
+    Each triangle edge is seen from its two facets; coplanar facets add nothing."""
+    normals = hull.equations[:, :3]
+    total = 0.0
+    for slot in range(3):
+        other = hull.neighbors[:, slot]
+        # The edge opposite vertex `slot` of each simplex, counted from the lower index.
+        mine = np.arange(len(other)) < other
+        a = hull.simplices[mine, (slot + 1) % 3]
+        b = hull.simplices[mine, (slot + 2) % 3]
+        length = np.linalg.norm(hull.points[a] - hull.points[b], axis=1)
+        cos = np.einsum("ij,ij->i", normals[mine], normals[other[mine]])
+        total += float(np.sum(length * np.arccos(np.clip(cos, -1.0, 1.0))))
+    return total / (4.0 * math.pi)
+
+
+def _flat_measures(x: np.ndarray) -> HullMeasures:
+    """Measures of a (nearly) flat or collinear centred point set, in its best plane."""
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    plane = x @ vt[:2].T
+    try:
+        polygon = ConvexHull(plane)
+    except QhullError:  # collinear: a segment, mean width half its length
+        length = float(np.ptp(x @ vt[0]))
+        return HullMeasures(0.0, 0.0, length / 2.0)
+    # In 2-D qhull's `volume` is the area and `area` the perimeter.
+    return HullMeasures(0.0, 2.0 * float(polygon.volume), float(polygon.area) / 4.0)
+
+
+def hull_measures(vertices: np.ndarray) -> HullMeasures:
+    """:class:`HullMeasures` of points (N, 3) (shape units)."""
+    x = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if len(x) == 0:
+        raise ValueError("hull_measures: no points")
+    x = x - x.mean(axis=0)
+    try:
+        hull = ConvexHull(x)
+    except QhullError:
+        return _flat_measures(x)
+    if hull.volume <= 1e-12 * max(float(np.ptp(x, axis=0).max()), 1e-300) ** 3:
+        return _flat_measures(x)  # a sliver qhull accepted: flat to rounding
+    return HullMeasures(float(hull.volume), float(hull.area), _mean_width_3d(hull))

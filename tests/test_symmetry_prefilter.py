@@ -1,0 +1,85 @@
+"""The symmetry pre-filter drops only pairs the rule rejects: parts whose areas differ a
+lot but that a transform maps within the threshold (two boards of one length and
+different widths, as on real furniture) are still tested and found."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from partgraph.geometry.hull import hull_measures
+from partgraph.hierarchy import PartMesh
+from partgraph.relations.detect import (
+    RelationConfig,
+    could_be_symmetric,
+    detect_sibling_relations,
+    symmetry_threshold,
+)
+from partgraph.relations.features import prepare_part
+
+
+def _board(width: float, centre_y: float, length: float = 1.0) -> PartMesh:
+    box = trimesh.creation.box([length, width, 0.02])
+    box.apply_translation([0.0, centre_y, 0.0])
+    return PartMesh(np.asarray(box.vertices), np.asarray(box.faces))
+
+
+def test_two_boards_of_different_width_are_symmetric_as_the_rule_says():
+    wide, narrow = _board(0.147, 0.0), _board(0.111, 0.4)
+    a, b = prepare_part(wide), prepare_part(narrow)
+    assert abs(a.area - b.area) > 0.2 * max(a.area, b.area)  # the old filter dropped them
+    threshold = symmetry_threshold(a, b)
+    error = (0.147 - 0.111) / 2  # the wide board's long edges stick out this far
+    assert 0.5 * threshold < error < threshold
+    assert could_be_symmetric(a, b, threshold)
+    edges = detect_sibling_relations([wide, narrow], ["slat", "slat"], RelationConfig())
+    found = {e.type: e for e in edges}
+    assert {"TRANS_SYM", "REF_SYM"} <= set(found)
+    assert found["TRANS_SYM"].dist == pytest.approx(error, rel=0.05)
+    assert np.allclose(found["TRANS_SYM"].params, [0.0, 0.4, 0.0], atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("width", "length"),
+    [(0.147, 0.8), (0.02, 1.0)],  # shorter: radius; a stick, not a board: hull width
+)
+def test_boards_too_different_for_the_rule_are_dropped_before_any_fit(width, length):
+    a, b = prepare_part(_board(0.147, 0.0)), prepare_part(_board(width, 0.4, length))
+    threshold = symmetry_threshold(a, b)
+    assert not could_be_symmetric(a, b, threshold)
+    edges = detect_sibling_relations([a.mesh, b.mesh], ["slat", "slat"], RelationConfig())
+    assert not [e for e in edges if e.type != "ADJ"]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_hull_bounds_never_reject_a_pair_within_the_distance(seed):
+    """Soundness: every vertex of a random hull moved by at most r (so the two sets are
+    within Hausdorff distance r), then rotated or mirrored: never rejected at r."""
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(int(rng.integers(4, 200)), 3)) * rng.uniform(0.1, 2.0, size=3)
+    if seed % 4 == 0:
+        points[:, 2] = 0.0  # flat parts too
+    r = float(rng.uniform(0.001, 0.2))
+    moved = points + r * rng.uniform(0.0, 1.0, size=(len(points), 1)) * _unit(rng, len(points))
+    rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    moved = moved @ rotation.T + rng.normal(size=3)
+    assert hull_measures(points).may_be_within(hull_measures(moved), r)
+
+
+def _unit(rng: np.random.Generator, count: int) -> np.ndarray:
+    v = rng.normal(size=(count, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def test_hull_measures_of_known_solids():
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 2) for z in (0, 3)], dtype=float)
+    measures = hull_measures(cube)
+    assert measures.volume == pytest.approx(6.0)
+    assert measures.area == pytest.approx(22.0)
+    assert measures.mean_width == pytest.approx(3.0)  # (a + b + c) / 2 for a box
+    square = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
+    flat = hull_measures(square)
+    assert (flat.volume, flat.area, flat.mean_width) == pytest.approx((0.0, 2.0, 1.0))
+    segment = hull_measures(np.array([[0, 0, 0], [2, 0, 0], [1, 0, 0]], dtype=float))
+    assert segment.mean_width == pytest.approx(1.0)
