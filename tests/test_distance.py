@@ -294,3 +294,27 @@ def test_bounding_sphere_known_shapes_and_degenerate_input():
         bounding_sphere(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="finite"):
         bounding_sphere(np.array([[0.0, np.nan, 0.0]]))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_box_gap_is_a_lower_bound_and_exact_for_face_separated_boxes(seed):
+    from scipy.spatial.distance import cdist
+
+    from partgraph.geometry.distance import box_gap
+    from partgraph.hierarchy import Box
+
+    rng = np.random.default_rng(seed)
+    boxes, clouds = [], []
+    for _ in range(2):
+        rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        rotation[:, 2] = np.cross(rotation[:, 0], rotation[:, 1])
+        size = rng.uniform(0.1, 1.0, size=3)
+        center = rng.normal(size=3)
+        boxes.append(Box(center, size, rotation))
+        local = rng.uniform(-0.5, 0.5, size=(3000, 3)) * size
+        clouds.append(local @ rotation.T + center)
+    assert box_gap(*boxes) <= cdist(*clouds).min() + 1e-12
+    axis_box = Box(np.zeros(3), np.ones(3), np.eye(3))
+    moved = Box(np.array([3.0, 0.2, 0.0]), np.ones(3), np.eye(3))
+    assert box_gap(axis_box, moved) == pytest.approx(2.0)
+    assert box_gap(axis_box, axis_box) == 0.0

@@ -23,8 +23,8 @@ import fcl
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from partgraph.geometry.mesh import clean_mesh
-from partgraph.hierarchy import PartMesh
+from partgraph.geometry.mesh import clean_mesh, unique_rows
+from partgraph.hierarchy import Box, PartMesh
 
 
 class EmptyMeshError(ValueError):
@@ -167,6 +167,25 @@ def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------
+# Oriented boxes
+
+
+def box_gap(box_a: Box, box_b: Box) -> float:
+    """Lower bound (shape units) of the distance between two oriented boxes, so of any
+    two surfaces inside them: the largest gap between the boxes' projections onto the
+    15 separating axes (the 6 face normals and the 9 edge-direction cross products);
+    0 when the boxes overlap."""
+    axes_a, axes_b = np.asarray(box_a.rotation).T, np.asarray(box_b.rotation).T
+    cross = np.cross(axes_a[:, None, :], axes_b[None, :, :]).reshape(9, 3)
+    norms = np.linalg.norm(cross, axis=1)
+    axes = np.concatenate([axes_a, axes_b, cross[norms > 1e-9] / norms[norms > 1e-9, None]])
+    half_a = np.abs(axes @ axes_a.T) @ (np.asarray(box_a.size) / 2)
+    half_b = np.abs(axes @ axes_b.T) @ (np.asarray(box_b.size) / 2)
+    offset = np.abs(axes @ (np.asarray(box_b.center) - np.asarray(box_a.center)))
+    return max(float(np.max(offset - half_a - half_b)), 0.0)
+
+
+# ---------------------------------------------------------------------------
 # Minimal enclosing sphere
 
 
@@ -178,7 +197,7 @@ def _hull_vertices(points: np.ndarray) -> np.ndarray:
     try:
         return points[ConvexHull(points).vertices]
     except QhullError:
-        return np.unique(points, axis=0)
+        return unique_rows(points)[0]
 
 
 def _circumsphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:

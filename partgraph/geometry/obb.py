@@ -23,8 +23,11 @@ the vertex mean):
    a skewed frame follow the ridges the axis-aligned pattern stalls on;
 4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
    reduced hull (the extreme vertices in a fixed set of directions) and the result
-   is polished on the full hull; the extents always come from the full hull, so
-   containment never depends on the search.
+   is polished on the full hull, or for very large ones (more than
+   ``POLISH_HULL_SIZE``) on the vertices extreme in directions within 12 degrees
+   of the found box's face normals (the only ones a small turn makes extreme; the
+   polish repeats from the result if it turned the box further); the extents
+   always come from the full hull, so containment never depends on the search.
 
 Canonical frame (the same vertices always give the same 12 floats):
 
@@ -58,6 +61,11 @@ MIN_THICKNESS = 1e-6
 
 REDUCED_HULL_SIZE = 160
 """Hulls with more vertices are searched on a reduced hull, then re-fitted."""
+
+POLISH_HULL_SIZE = 4000
+"""Hulls with more vertices take the polish's pattern search on a reduced hull of
+this size (finely tessellated curved parts, whose every vertex is on the hull); the
+exact re-fits that follow use every hull vertex."""
 
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
@@ -256,17 +264,18 @@ class _HullData:
         self.normals = hull.equations[:, :3]
 
 
-def _reduced_hull(x: np.ndarray, hull: ConvexHull) -> ConvexHull:
-    """Hull of the extreme hull vertices in a fixed Fibonacci set of directions."""
-    count = REDUCED_HULL_SIZE // 2
+def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
+    """Hull of the extreme hull vertices (at most ``size``) in a fixed Fibonacci set of
+    ``size // 2`` directions."""
+    count = size // 2
     k = np.arange(count) + 0.5
     polar = np.arccos(1 - 2 * k / count)
     azimuth = np.pi * (1 + 5**0.5) * k
     dirs = np.stack(
         [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1
     )
-    proj = x[hull.vertices] @ dirs.T
-    keep = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
+    proj = dirs @ x[hull.vertices].T  # (D, h): contiguous rows reduce fast
+    keep = np.unique(np.concatenate([proj.argmax(axis=1), proj.argmin(axis=1)]))
     chosen = x[hull.vertices[keep]]
     try:
         return ConvexHull(chosen)
@@ -278,7 +287,7 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     """Rotation (3, 3) of the smallest box found for centred points with this hull."""
     full = _HullData(x, hull)
     if len(full.points) > REDUCED_HULL_SIZE:
-        reduced_hull = _reduced_hull(x, hull)
+        reduced_hull = _reduced_hull(x, hull, REDUCED_HULL_SIZE)
         search = _HullData(reduced_hull.points, reduced_hull)
     else:
         search = full
@@ -298,7 +307,10 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
     best = _descend(search, rotations[int(np.argmin(volumes))])
     if search is not full:
-        best, _ = _pattern_search(full.points, best, _COARSE_LEVEL + 3)
+        polish = full.points
+        if len(polish) > POLISH_HULL_SIZE:
+            polish = _reduced_hull(x, hull, POLISH_HULL_SIZE).points
+        best, _ = _pattern_search(polish, best, _COARSE_LEVEL + 3)
         best = _descend(full, best)
     return best
 
@@ -475,36 +487,41 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
     """For each unit axis (K, 3): the frame (K, 3, 3) with that third axis and the
     minimum-area rectangle of the hull's projection, and its box volume (K,).
 
-    The rectangle has a side along the projection of a silhouette edge (an edge
-    whose two faces lie on opposite sides relative to the axis)."""
-    tol = 1e-10
-    front_a = data.normals[data.edge_faces[:, 0]] @ axes.T > tol
-    front_b = data.normals[data.edge_faces[:, 1]] @ axes.T > tol
-    edge, k = np.nonzero(front_a != front_b)
-    vec = data.points[data.edges[edge, 1]] - data.points[data.edges[edge, 0]]
-    vec -= axes[k] * np.einsum("ij,ij->i", vec, axes[k])[:, None]
-    length = np.linalg.norm(vec, axis=1)
-    ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
-    u = vec[ok] / length[ok, None]
-    k = k[ok]
-    w = _cross(axes[k], u)
-    height = _spans(data.points, axes)
-    area = np.empty(len(k))
-    chunk = max(1, 2_000_000 // max(1, len(data.points)))
-    for s in range(0, len(k), chunk):
-        sl = slice(s, s + chunk)
-        area[sl] = _spans(data.points, u[sl]) * _spans(data.points, w[sl])
-    volume = area * height[k]
+    Rotating calipers: the rectangle has a side along an edge of the projection's
+    2-D hull, and its extents are those of the 2-D hull's vertices (a few hundred
+    even for a 40k-vertex hull, so the cost follows the silhouette)."""
     rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
     volumes = np.full(len(axes), np.inf)
-    if len(k):
-        # Per axis, the pair with the least volume (stable: first on a tie).
-        order = np.lexsort((volume, k))
-        first = order[np.r_[True, k[order][1:] != k[order][:-1]]]
-        kk = k[first]
-        rotations[kk] = np.stack([u[first], w[first], axes[kk]], axis=2)
-        volumes[kk] = volume[first]
+    heights = _spans(data.points, axes)
+    for k, axis in enumerate(axes):
+        found = _min_rectangle(data.points, axis)
+        if found is not None:
+            u, area = found
+            rotations[k] = np.stack([u, _cross(axis, u), axis], axis=1)
+            volumes[k] = area * heights[k]
     return rotations, volumes
+
+
+def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """(unit side direction (3,), area) of the minimum-area rectangle of ``points``
+    (h, 3) projected along the unit ``axis``; None when the projection is collinear."""
+    helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
+    e1 = _cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    plane = np.stack([e1, _cross(axis, e1)], axis=1)  # (3, 2)
+    flat = points @ plane
+    try:
+        corners = flat[ConvexHull(flat).vertices]
+    except QhullError:
+        return None
+    sides = np.roll(corners, -1, axis=0) - corners
+    length = np.linalg.norm(sides, axis=1)
+    ok = length > 1e-12 * (np.ptp(flat, axis=0).max() or 1.0)
+    u2 = sides[ok] / length[ok, None]
+    w2 = np.stack([-u2[:, 1], u2[:, 0]], axis=1)
+    area = _spans(corners, u2) * _spans(corners, w2)
+    best = int(np.argmin(area))  # first on a tie
+    return plane @ u2[best], float(area[best])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -4,16 +4,16 @@ The rule (StructureNet paper): parts a and b are adjacent when their smallest
 surface-to-surface distance is below ``ratio * (r_a + r_b) / 2``, r the
 bounding-sphere radius (:func:`partgraph.geometry.distance.bounding_sphere`).
 Distances are exact (FCL triangle-triangle) and 0 for touching or crossing
-parts. Pairs whose bounding spheres are already farther apart than the
-threshold are decided without the exact query (the sphere gap is a lower bound
-of the distance).
+parts. Pairs whose bounding spheres or boxes are already farther apart than the
+threshold are decided without the exact query (both gaps are lower bounds of the
+distance), so the exact query, and the part's BVH, is paid only for near pairs.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from partgraph.geometry.distance import bvh_distance
+from partgraph.geometry.distance import box_gap, bvh_distance
 from partgraph.relations.features import PartGeometry
 
 
@@ -36,7 +36,7 @@ def exact_distance(a: PartGeometry, b: PartGeometry) -> float:
 
 def adjacency_distance(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:
     """The exact distance when it is below ``threshold``, else None (not adjacent)."""
-    if sphere_gap(a, b) >= threshold:
+    if sphere_gap(a, b) >= threshold or box_gap(a.box, b.box) >= threshold:
         return None
     distance = exact_distance(a, b)
     return distance if distance < threshold else None

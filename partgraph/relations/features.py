@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from partgraph.geometry.distance import bounding_sphere, mesh_bvh
 from partgraph.geometry.hull import HullMeasures, hull_measures
-from partgraph.geometry.mesh import clean_mesh, triangle_areas
+from partgraph.geometry.mesh import clean_mesh, triangle_areas, unique_rows
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_surface
 from partgraph.hierarchy import Box, PartMesh
@@ -93,10 +93,14 @@ class PartGeometry:
         return hull_measures(self.mesh.vertices)
 
     @cached_property
+    def box(self) -> Box:
+        """The part's minimum-volume box: the one given, or fitted on first use."""
+        return self._box if self._box is not None else fit_obb(self.mesh.vertices)
+
+    @cached_property
     def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        box = self._box if self._box is not None else fit_obb(self.mesh.vertices)
         out = []
-        for rotation in (principal_frame(self._covariance), np.asarray(box.rotation)):
+        for rotation in (principal_frame(self._covariance), np.asarray(self.box.rotation)):
             out.append((rotation, np.ptp(self.mesh.vertices @ rotation, axis=0)))
         return out
 
@@ -115,7 +119,7 @@ class PartGeometry:
         set does not depend on the vertex order."""
         count = 4 * self._sample_count
         points = sample_surface(self.mesh, count=count, seed=self._seed + 1)
-        corners = np.unique(self.mesh.vertices, axis=0)
+        corners = unique_rows(self.mesh.vertices)[0]
         corners = corners[:: max(1, -(-len(corners) // count))]
         return np.concatenate([np.asarray(points, dtype=np.float64), corners])
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from partgraph.geometry.distance import point_surface_distance
+from partgraph.geometry.mesh import unique_rows
 from partgraph.geometry.sampling import sample_surface
 from partgraph.relations.features import PartGeometry
 
@@ -410,7 +411,7 @@ def _distinct(
     if len(pool) < 2:
         return pool
     keys = np.array([np.concatenate([m.ravel(), t / scale]) for m, t in pool])
-    _, first = np.unique(np.round(keys, 5), axis=0, return_index=True)
+    _, first, _ = unique_rows(np.round(keys, 5))
     return [pool[i] for i in np.sort(first)]
 
 
