@@ -415,28 +415,30 @@ def _distinct(
     return [pool[i] for i in np.sort(first)]
 
 
+def direct_candidate(
+    kind: str, a: PartGeometry, b: PartGeometry
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The transform of an exact pair, when the type has one: the centroid
+    translation, or the reflection through the centroids' bisector."""
+    offset = b.centroid - a.centroid
+    if kind == "TRANS_SYM":
+        return np.eye(3), offset
+    if kind == "REF_SYM" and np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
+        return reflection_transform((a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset))
+    return None
+
+
 def _candidates_for(
     kind: str, a: PartGeometry, b: PartGeometry, settings: FitSettings
 ) -> Iterator[tuple[np.ndarray, np.ndarray, float]]:
     """Starting transforms of one type with their quick scores, most promising
     first (at most ``settings.candidates`` from the frames). Lazy: a caller that
     stops at the first good fit never pays for the frame candidates."""
+    direct = direct_candidate(kind, a, b)
+    if direct is not None:
+        yield (*direct, float(quick_scores(a, b, [direct], settings.score_points)[0]))
     if kind == "TRANS_SYM":
-        translation = b.centroid - a.centroid
-        yield (
-            np.eye(3),
-            translation,
-            float(quick_scores(a, b, [(np.eye(3), translation)], settings.score_points)[0]),
-        )
         return
-    offset = b.centroid - a.centroid
-    if kind == "REF_SYM" and np.linalg.norm(offset) > 1e-9 * max(a.radius, b.radius):
-        # The bisector of the centroids: exact for an exact mirror pair.
-        matrix, translation = reflection_transform(
-            (a.centroid + b.centroid) / 2, offset / np.linalg.norm(offset)
-        )
-        score = quick_scores(a, b, [(matrix, translation)], settings.score_points)[0]
-        yield matrix, translation, float(score)
     matrices, translations = frame_candidates(a, b, settings.extent_tolerance)
     det = np.linalg.det(matrices)
     if kind == "REF_SYM":
@@ -449,10 +451,10 @@ def _candidates_for(
     matrices, translations = _project_many(kind, matrices[keep], translations[keep])
     pool = _distinct(list(zip(matrices, translations, strict=True)), max(a.radius, b.radius))
     count = settings.candidates
-    if len(pool) > 3 * count:
+    if len(pool) > 2 * count:
         # Coarse pass on a few points, then the full score on the best.
         coarse = quick_scores(a, b, pool, max(settings.score_points // 4, 4))
-        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 3 * count]
+        best = sorted(range(len(pool)), key=lambda i: (coarse[i], i))[: 2 * count]
         pool = [pool[i] for i in sorted(best)]
     scores = quick_scores(a, b, pool, settings.score_points)
     for i in sorted(range(len(pool)), key=lambda i: (scores[i], i))[:count]:
@@ -474,7 +476,9 @@ def fit_symmetry(
     if kind not in SYMMETRY_TYPES:
         raise ValueError(f"{kind!r} is not a symmetry type; expected one of {SYMMETRY_TYPES}")
     settings = settings or FitSettings()
-    best: SymmetryFit | None = None
+    best = _direct_fit(kind, a, b, threshold, settings)
+    if best is not None:
+        return best
     for matrix, translation, score in _candidates_for(kind, a, b, settings):
         # A candidate that already lies on the partner (exact copies) needs no ICP;
         # one far off is not worth it (box candidates of a true pair land close).
@@ -503,6 +507,26 @@ def fit_symmetry(
         )
         best = SymmetryFit(kind, best.matrix, best.translation, best.params, max(error, best.error))
     return best
+
+
+def _direct_fit(
+    kind: str, a: PartGeometry, b: PartGeometry, threshold: float, settings: FitSettings
+) -> SymmetryFit | None:
+    """The fit of an exact pair without any search (most same-label siblings are
+    exact copies): the direct candidate when its error is well below the threshold
+    (as the search would stop at it), else None."""
+    direct = direct_candidate(kind, a, b)
+    if direct is None:
+        return None
+    matrix, translation = direct
+    limit = 0.25 * threshold
+    error = fitting_error(
+        a, b, matrix, translation, settings.error_points, settings.quantile, limit
+    )
+    if error >= limit:
+        return None
+    params = symmetry_params(kind, matrix, translation, a, b)
+    return SymmetryFit(kind, matrix, translation, params, error)
 
 
 def symmetry_holds(
