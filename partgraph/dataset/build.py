@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from partgraph.dataset.config import RECORDS_DIR, ShapeTask
+from partgraph.geometry.hull import hull_points
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_shape
 from partgraph.hierarchy import Box, Part, Shape
@@ -73,17 +74,23 @@ def _node_name(part: Part) -> str:
 
 
 def box_stage(shape: Shape) -> None:
-    """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree."""
+    """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree.
+
+    A box depends on the subtree's convex hull only, so a parent is fitted on the
+    hull points of its own mesh and its children's hulls (children first), never
+    on every vertex below it."""
     # A parent whose only child holds all its geometry (PartNet's chains such as
-    # chair_back/back_surface/back_single_surface) has the very same vertex array:
-    # fit it once. fit_obb is deterministic, so this changes no byte of the output.
+    # chair_back/back_surface/back_single_surface) has the very same hull: fit it once.
     fitted: dict[bytes, Box] = {}
-    for part in shape.parts():
-        vertices = part.subtree_mesh().vertices
-        key = hashlib.sha1(vertices.tobytes()).digest() + str(vertices.shape).encode()
+    hulls: dict[int, np.ndarray] = {}
+    for part in reversed(shape.parts()):  # preorder reversed: children before parents
+        own = [part.mesh.vertices] if part.mesh is not None else []
+        points = np.concatenate(own + [hulls[c.id] for c in part.children] or [np.zeros((0, 3))])
+        hull = hulls[part.id] = hull_points(points)
+        key = hashlib.sha1(hull.tobytes()).digest() + str(hull.shape).encode()
         if key not in fitted:
             try:
-                fitted[key] = fit_obb(vertices)
+                fitted[key] = fit_obb(hull)
             except ValueError as exc:
                 raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
         part.box = fitted[key]

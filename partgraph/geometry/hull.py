@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from partgraph.geometry.mesh import unique_rows
+
 
 @dataclass(frozen=True)
 class HullMeasures:
@@ -82,6 +84,20 @@ def _flat_measures(x: np.ndarray) -> HullMeasures:
         return HullMeasures(0.0, 0.0, length / 2.0)
     # In 2-D qhull's `volume` is the area and `area` the perimeter.
     return HullMeasures(0.0, 2.0 * float(polygon.volume), float(polygon.area) / 4.0)
+
+
+def hull_points(points: np.ndarray) -> np.ndarray:
+    """The vertices (H, 3) of the convex hull of points (N, 3), in qhull's order; all
+    distinct points when the hull is flat or collinear. The hull of a union is the
+    hull of its parts' hull points, so a parent's hull never needs its children's
+    full vertex arrays."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(x) <= 4:
+        return x
+    try:
+        return x[ConvexHull(x).vertices]
+    except QhullError:
+        return unique_rows(x)[0]
 
 
 def hull_measures(vertices: np.ndarray) -> HullMeasures:
