@@ -67,6 +67,7 @@ POLISH_HULL_SIZE = 4000
 this size (finely tessellated curved parts, whose every vertex is on the hull); the
 exact re-fits that follow use every hull vertex."""
 
+_CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating calipers
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
 _STARTS = 2  # face-flush candidates refined by the local search
@@ -487,9 +488,11 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
     """For each unit axis (K, 3): the frame (K, 3, 3) with that third axis and the
     minimum-area rectangle of the hull's projection, and its box volume (K,).
 
-    Rotating calipers: the rectangle has a side along an edge of the projection's
-    2-D hull, and its extents are those of the 2-D hull's vertices (a few hundred
-    even for a 40k-vertex hull, so the cost follows the silhouette)."""
+    Large hulls: rotating calipers per axis, on the projection's 2-D hull (a few
+    hundred vertices even for a 40k-vertex hull, so the cost follows the
+    silhouette); small ones: every silhouette edge against every vertex at once."""
+    if len(data.points) <= _CALIPERS_HULL_SIZE:
+        return _silhouette_rectangles(data, axes)
     rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
     volumes = np.full(len(axes), np.inf)
     heights = _spans(data.points, axes)
@@ -499,6 +502,40 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
             u, area = found
             rotations[k] = np.stack([u, _cross(axis, u), axis], axis=1)
             volumes[k] = area * heights[k]
+    return rotations, volumes
+
+
+def _silhouette_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_best_rectangles` for small hulls, all axes at once: the rectangle has a
+    side along the projection of a silhouette edge (an edge whose two faces lie on
+    opposite sides relative to the axis)."""
+    tol = 1e-10
+    front_a = data.normals[data.edge_faces[:, 0]] @ axes.T > tol
+    front_b = data.normals[data.edge_faces[:, 1]] @ axes.T > tol
+    edge, k = np.nonzero(front_a != front_b)
+    vec = data.points[data.edges[edge, 1]] - data.points[data.edges[edge, 0]]
+    vec -= axes[k] * np.einsum("ij,ij->i", vec, axes[k])[:, None]
+    length = np.linalg.norm(vec, axis=1)
+    ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
+    u = vec[ok] / length[ok, None]
+    k = k[ok]
+    w = _cross(axes[k], u)
+    height = _spans(data.points, axes)
+    area = np.empty(len(k))
+    chunk = max(1, 2_000_000 // max(1, len(data.points)))
+    for s in range(0, len(k), chunk):
+        sl = slice(s, s + chunk)
+        area[sl] = _spans(data.points, u[sl]) * _spans(data.points, w[sl])
+    volume = area * height[k]
+    rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
+    volumes = np.full(len(axes), np.inf)
+    if len(k):
+        # Per axis, the pair with the least volume (stable: first on a tie).
+        order = np.lexsort((volume, k))
+        first = order[np.r_[True, k[order][1:] != k[order][:-1]]]
+        kk = k[first]
+        rotations[kk] = np.stack([u[first], w[first], axes[kk]], axis=2)
+        volumes[kk] = volume[first]
     return rotations, volumes
 
 
