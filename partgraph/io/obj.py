@@ -10,6 +10,8 @@ resolved.
 from __future__ import annotations
 
 import os
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +38,47 @@ def _face_indices(fields: list[str], vertex_count: int, where: str) -> list[int]
     return indices
 
 
+_VERTEX_LINE = re.compile(r"^v (.*)$", re.MULTILINE)
+_FACE_LINE = re.compile(r"^f (.*)$", re.MULTILINE)
+
+
+def _fast_parse(text: str) -> PartMesh | None:
+    """The common case in bulk (every ``v`` line three coordinates, every ``f`` line a
+    triangle of positive indices in range, all vertices before the faces), or None
+    for anything else, which :func:`_parse_lines` then reads line by line (with
+    its exact error messages)."""
+    vertex_lines = _VERTEX_LINE.findall(text)
+    face_lines = _FACE_LINE.findall(text)
+    if face_lines and text.rfind("\nv ") > text.find("\nf "):
+        return None  # faces between vertices: each may only use those above it
+    face_text = " ".join(face_lines)
+    if "/" in face_text:
+        face_text = " ".join(token.split("/", 1)[0] for token in face_text.split())
+    with warnings.catch_warnings():
+        # Text that is not all numbers stops the parse early (a warning, or an error
+        # in newer numpy): the line-by-line reader then takes over.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            coords = np.fromstring(" ".join(vertex_lines), dtype=np.float64, sep=" ")
+            indices = np.fromstring(face_text, dtype=np.int64, sep=" ")
+        except ValueError:
+            return None
+    if len(coords) != 3 * len(vertex_lines) or len(indices) != 3 * len(face_lines):
+        return None
+    if len(indices) and not (indices.min() >= 1 and indices.max() <= len(vertex_lines)):
+        return None
+    return PartMesh(coords.reshape(-1, 3), (indices - 1).reshape(-1, 3))
+
+
 def parse_obj(text: str, source: str = "<obj>") -> PartMesh:
     """Mesh from OBJ text: vertices (V, 3) float64, faces (F, 3) int64 (fan-triangulated)."""
+    return _fast_parse(text) or _parse_lines(text.splitlines(), source)
+
+
+def _parse_lines(lines: list[str], source: str) -> PartMesh:
     vertices: list[list[float]] = []
     faces: list[tuple[int, int, int]] = []
-    for lineno, line in enumerate(text.splitlines(), 1):
+    for lineno, line in enumerate(lines, 1):
         if line.startswith("v "):
             fields = line.split()
             try:
