@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.distance import bounding_sphere, mesh_bvh
-from partgraph.geometry.hull import HullMeasures, hull_measures
+from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import clean_mesh, triangle_areas, unique_rows
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_surface
@@ -77,7 +77,9 @@ class PartGeometry:
     ) -> None:
         self.mesh = mesh
         self.area, self.centroid, self._covariance = surface_moments(mesh)
-        center, radius = bounding_sphere(mesh.vertices)
+        # One hull a part: the sphere and the hull measures depend on it only.
+        self._hull_points = hull_points(mesh.vertices)
+        center, radius = bounding_sphere(self._hull_points)
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
         self._box = box
@@ -90,7 +92,7 @@ class PartGeometry:
     @cached_property
     def hull(self) -> HullMeasures:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
-        return hull_measures(self.mesh.vertices)
+        return hull_measures(self._hull_points)
 
     @cached_property
     def box(self) -> Box:
