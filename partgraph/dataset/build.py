@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import resource
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -108,14 +109,26 @@ def relations_stage(shape: Shape, task: ShapeTask) -> None:
     annotate_relations(shape, RelationConfig(adj_ratio=task.adj_ratio, sym_ratio=task.sym_ratio))
 
 
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _mark(record: dict[str, Any], stage: str, since: tuple[float, float]) -> None:
+    """Record a stage's wall and CPU seconds, and the process's peak memory so far."""
+    wall, cpu = _clock()
+    record["timing"][stage] = round(wall - since[0], 6)
+    record["cpu"][stage] = round(cpu - since[1], 6)
+    record["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
 def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
     """Write the npz, then the build record, then the JSON (see the module docstring)."""
-    start = time.perf_counter()
+    start = _clock()
     json_path, npz_path = shape_paths(out, shape.category, shape.anno_id)
     shape.validate(require_boxes=True)
     write_points_npz(npz_path, np.stack([p.points for p in shape.parts()]))
     # The record on disk precedes the JSON, so its write time leaves out the JSON itself.
-    record["timing"]["write"] = round(time.perf_counter() - start, 6)
+    _mark(record, "write", start)
     write_record(out, record)
     write_shape_json(json_path, shape)
 
@@ -161,6 +174,8 @@ def _new_record(task: ShapeTask) -> dict[str, Any]:
         "notes": [],
         "error": None,
         "timing": {},
+        "cpu": {},
+        "peak_rss_mb": 0.0,
         "nodes": 0,
     }
 
@@ -182,18 +197,18 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
     The record: ``anno_id``, ``category``, ``fingerprint`` (digest of the build
     settings), ``status`` (``written`` or ``failed``), ``notes`` (what the reader
     tolerated), ``error`` (stage, type, node, reason; None when written), ``timing``
-    (seconds per stage), ``nodes``.
+    and ``cpu`` (wall and CPU seconds per stage), ``peak_rss_mb`` (the worker
+    process's peak memory so far), ``nodes``.
     """
     record = _new_record(task)
-    timing = record["timing"]
     shape: Shape | None = None
 
     def run(stage: str, call: Callable[[], Any]) -> Any:
-        start = time.perf_counter()
+        start = _clock()
         try:
             return call()
         finally:
-            timing[stage] = round(time.perf_counter() - start, 6)
+            _mark(record, stage, start)
 
     stage = "read"
     try:
