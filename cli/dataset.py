@@ -105,12 +105,13 @@ def _print_totals(stats: dict, out: Path) -> None:
 )
 @click.option(
     "--shape-timeout",
-    type=click.FloatRange(min=0, min_open=True),
+    type=click.FloatRange(min=0),
     default=DEFAULT_SHAPE_TIMEOUT_S,
     show_default=True,
     metavar="SECONDS",
     help="A shape taking longer is recorded as failed ('timeout after N s'), its worker"
-    " replaced; a rerun retries it.",
+    " replaced; a rerun retries it. 0: no limit (with --workers 1 the shapes then run"
+    " in this process).",
 )
 @click.option(
     "--shard",
@@ -181,7 +182,7 @@ def build_dataset_command(
             seed=seed,
             adj_ratio=adj_ratio,
             sym_ratio=sym_ratio,
-            shape_timeout=shape_timeout,
+            shape_timeout=shape_timeout or None,
             shard=shard,
             dask_scheduler=dask_scheduler,
             overwrite=overwrite,

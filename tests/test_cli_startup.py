@@ -110,6 +110,28 @@ def test_detect_relations_run_does_not_import_torch():
     assert _imported(result["modules"], ("torch",)) == []
 
 
+def test_build_dataset_run_and_its_workers_do_not_import_torch(tmp_path):
+    """In-process (one worker, no time limit) the CLI's own modules show; the worker
+    processes import what the pool preloads and what process_shape needs."""
+    root = tmp_path / "root" / "data_v0"
+    root.mkdir(parents=True)
+    (root / FIXTURE_SHAPE.name).symlink_to(FIXTURE_SHAPE)
+    args = ["build-dataset", str(root.parent), "--out", str(tmp_path / "out"), "-q"]
+    result = _run_cli([*args, "--workers", "1", "--shape-timeout", "0"])
+    assert result["code"] == 0, result["output"]
+    assert _imported(result["modules"], ("torch",)) == []
+    code = (
+        "import importlib, json, sys; from partgraph.dataset.pool import PRELOAD;"
+        " [importlib.import_module(m) for m in PRELOAD + ['partgraph.dataset.build']];"
+        " print(json.dumps(sorted(sys.modules)))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert _imported(json.loads(done.stdout.splitlines()[-1]), ("torch",)) == []
+
+
 # ---------------------------------------------------------------------------
 # The lazy table against the real commands
 

@@ -37,6 +37,9 @@ PRELOAD = [
 ]
 
 
+_LONGEST_WAIT_S = 3600.0  # poll() takes no larger timeout than ~24 days; an hour is plenty
+
+
 def mesh_bytes(folder: str | Path) -> int:
     """Total size of a shape folder's obj files: a cheap estimate of its build cost."""
     total = 0
@@ -114,7 +117,7 @@ class ShapePool:
         if self.timeout is None:
             return None
         soonest = min(w.started for w in busy) + self.timeout
-        return max(soonest - time.monotonic(), 0.0)
+        return min(max(soonest - time.monotonic(), 0.0), _LONGEST_WAIT_S)
 
     def _collect(self, worker: _Worker) -> dict[str, Any]:
         """The record of a worker whose pipe or process became ready."""
