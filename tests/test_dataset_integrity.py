@@ -166,9 +166,7 @@ def _start(root: Path, out: Path, *options: str) -> subprocess.Popen:
     )
 
 
-def test_kill_9_then_a_rerun_with_other_settings_is_refused_and_the_same_resumes(
-    built, tmp_path
-):
+def test_kill_9_then_a_rerun_with_other_settings_is_refused_and_the_same_resumes(built, tmp_path):
     root, reference = built
     out = tmp_path / "out"
     run = _start(root, out)
