@@ -7,8 +7,8 @@ after N s"); a worker that dies (a crash in a native library, the OOM killer) is
 replaced the same way. Either way the run goes on, and a rerun retries the shape
 (failed shapes have no hierarchy file, so they are not skipped).
 
-Workers start from a forkserver preloaded with the pipeline modules (cheap to
-fork, no threads inherited from the parent) and never import torch. Tasks are
+Workers start from a forkserver preloaded with the pipeline modules and Open3D
+(cheap to fork, no threads inherited from the parent) and never import torch. Tasks are
 handed out largest first (by the size of their mesh files), so a heavy shape
 does not start last and keep one core busy while the others idle.
 """
@@ -34,6 +34,7 @@ PRELOAD = [
     "partgraph.geometry.obb",
     "partgraph.geometry.sampling",
     "partgraph.relations.detect",
+    "open3d",  # 1.5 s to import: once in the server, not in every worker
 ]
 
 
