@@ -1,12 +1,17 @@
 """Benchmark ``build-dataset`` on procedural fixture shapes (not a test).
 
-Generates N fixture shapes (default 200 chairs) into a temporary folder, builds the
-dataset with 1 and with 2 workers (or ``--workers``), and prints shapes per second,
-the speed-up against the 1-worker run measured in the same process, the time per
-stage (read, box, sample, relations, write), and whether the outputs are
-byte-identical between the worker counts.
+Generates N shapes of a fixture preset into a temporary folder (or ``--root``, kept
+between runs), builds the dataset with 1 and with 2 workers (or ``--workers``), and
+prints shapes per second, the speed-up against the 1-worker run measured in the
+same process, wall and CPU time per stage (read, box, sample, relations, write),
+the largest peak memory of a worker, and whether the outputs are byte-identical
+between the worker counts.
 
-    .venv/bin/python bench/build_dataset.py [--count 200] [--categories Chair] [--workers 1,2]
+    .venv/bin/python bench/build_dataset.py [--preset standard|partnet-like|heavy]
+        [--count N] [--categories Chair] [--workers 1,2] [--root DIR]
+
+Targets (2 workers, this project's 2-core reference machine): standard fixtures 10
+shapes/s, partnet-like 4, heavy 2; peak memory per worker under 1.5 GB on heavy.
 """
 
 from __future__ import annotations
@@ -22,7 +27,9 @@ from partgraph.dataset import STAGES, BuildConfig, build_dataset
 from partgraph.dataset.build import RECORDS_DIR
 from partgraph.fixtures.generate import generate
 
-TARGET_SHAPES_PER_S = 4.0
+TARGETS = {"standard": 10.0, "partnet-like": 4.0, "heavy": 2.0}
+"""Shapes per second on 2 workers."""
+DEFAULT_COUNTS = {"standard": 200, "partnet-like": 60, "heavy": 16}
 
 
 def dataset_bytes(out: Path) -> dict[str, bytes]:
@@ -45,32 +52,51 @@ def run(root: Path, out: Path, workers: int) -> dict:
     start = time.perf_counter()
     summary = build_dataset(BuildConfig(partnet_root=root, out=out, workers=workers, quiet=True))
     wall = time.perf_counter() - start
-    stage = {s: sum(r["timing"].get(s, 0.0) for r in summary.records) for s in STAGES}
+    records = summary.records
     return {
         "workers": workers,
         "wall": wall,
-        "shapes": len(summary.records),
+        "shapes": len(records),
         "failed": summary.failed,
-        "stage": stage,
+        "stage": {s: sum(r["timing"].get(s, 0.0) for r in records) for s in STAGES},
+        "cpu": {s: sum(r.get("cpu", {}).get(s, 0.0) for r in records) for s in STAGES},
+        "peak_mb": max((r.get("peak_rss_mb", 0.0) for r in records), default=0.0),
     }
+
+
+def make_shapes(root: Path, preset: str, count: int, seed: int, categories: str | None) -> None:
+    cats = categories.split(",") if categories else None
+    if preset == "standard":
+        generate(root, count, seed=seed, categories=cats or ["Chair"])
+    else:
+        from partgraph.fixtures.presets import generate_preset
+
+        generate_preset(root, count, seed=seed, preset=preset, categories=cats)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=200)
+    parser.add_argument("--preset", choices=sorted(TARGETS), default="standard")
+    parser.add_argument("--count", type=int, default=None, help="default: per preset")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--categories", default="Chair", help="comma-separated fixture categories")
+    parser.add_argument(
+        "--categories", default=None, help="comma-separated (standard default: Chair)"
+    )
     parser.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    parser.add_argument("--root", type=Path, default=None, help="keep the shapes here")
     args = parser.parse_args()
     counts = [int(w) for w in args.workers.split(",")]
+    count = args.count or DEFAULT_COUNTS[args.preset]
+    target = TARGETS[args.preset]
 
     with tempfile.TemporaryDirectory(prefix="pg-bench-") as tmp:
-        root = Path(tmp) / "partnet"
+        root = args.root or Path(tmp) / "partnet"
         start = time.perf_counter()
-        generate(root, args.count, seed=args.seed, categories=args.categories.split(","))
+        if not (root / "data_v0").is_dir():
+            make_shapes(root, args.preset, count, args.seed, args.categories)
         print(
-            f"generated {args.count} fixture shapes ({args.categories}, seed {args.seed})"
-            f" in {time.perf_counter() - start:.1f} s; {os.cpu_count()} cores"
+            f"{args.preset} fixtures: {count} shapes (seed {args.seed}) ready in"
+            f" {time.perf_counter() - start:.1f} s; {os.cpu_count()} cores"
         )
         results = [run(root, Path(tmp) / f"out-{w}", w) for w in counts]
         outputs = [dataset_bytes(Path(tmp) / f"out-{w}") for w in counts]
@@ -79,28 +105,30 @@ def main() -> None:
     print()
     print(
         f"| workers | wall s | shapes/s | vs {base['workers']} worker | vs target"
-        f" {TARGET_SHAPES_PER_S:g}/s | failed |"
+        f" {target:g}/s | failed | peak MB a worker |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for r in results:
         rate = r["shapes"] / r["wall"]
         print(
             f"| {r['workers']} | {r['wall']:.2f} | {rate:.2f} |"
-            f" {base['wall'] / r['wall']:.2f}x | {rate / TARGET_SHAPES_PER_S:.2f}x |"
-            f" {r['failed']} |"
+            f" {base['wall'] / r['wall']:.2f}x | {rate / target:.2f}x |"
+            f" {r['failed']} | {r['peak_mb']:.0f} |"
         )
     print()
-    header = " | ".join(f"ms/shape ({r['workers']}w)" for r in results)
-    print(f"| stage | {header} | share ({base['workers']}w) |")
+    header = " | ".join(f"wall / CPU ms a shape ({r['workers']}w)" for r in results)
+    print(f"| stage | {header} | CPU share ({base['workers']}w) |")
     print("|---|" + "---|" * (len(results) + 1))
-    busy = sum(base["stage"].values())
-    for stage in STAGES:
-        cells = " | ".join(f"{1000 * r['stage'][stage] / max(r['shapes'], 1):.1f}" for r in results)
-        print(f"| {stage} | {cells} | {100 * base['stage'][stage] / busy:.1f}% |")
-    cells = " | ".join(
-        f"{1000 * sum(r['stage'].values()) / max(r['shapes'], 1):.1f}" for r in results
-    )
-    print(f"| total | {cells} | 100% |")
+    busy = sum(base["cpu"].values()) or 1.0
+    for stage in [*STAGES, "total"]:
+        cells = []
+        for r in results:
+            n = max(r["shapes"], 1)
+            wall = sum(r["stage"].values()) if stage == "total" else r["stage"][stage]
+            cpu = sum(r["cpu"].values()) if stage == "total" else r["cpu"][stage]
+            cells.append(f"{1000 * wall / n:.1f} / {1000 * cpu / n:.1f}")
+        share = 1.0 if stage == "total" else base["cpu"][stage] / busy
+        print(f"| {stage} | {' | '.join(cells)} | {100 * share:.1f}% |")
     print()
     same = all(o == outputs[0] for o in outputs[1:])
     differing = sorted(
