@@ -19,7 +19,12 @@ Point-surface distances: ours and trimesh's closest_point against brute force.
 BLAS is pinned to one thread so per-node times are not dominated by thread
 start-up on small matrices (the dataset builder runs one node per worker).
 
-    .venv/bin/python bench/obb.py [--fixtures fixtures/partnet] [--sample DIR] [--repeat 3]
+    .venv/bin/python bench/obb.py [--fixtures fixtures/partnet] [--sample PATH] [--repeat 3]
+
+The real PartNet sample is ``--sample PATH``, else the environment variable
+``PARTGRAPH_SAMPLE``, else ``../shared/partnet/samples/3763`` relative to the
+repository root. When that folder is absent the bench says so and runs on the
+fixtures alone.
 """
 
 from __future__ import annotations
@@ -53,7 +58,17 @@ from partgraph.geometry.sampling import sample_surface  # noqa: E402
 from partgraph.io.partnet import find_shape_folders, read_partnet_shape  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_SAMPLE = Path("/work/shared/partnet/samples/3763")
+SAMPLE_ENV = "PARTGRAPH_SAMPLE"
+DEFAULT_SAMPLE = ROOT.parent / "shared" / "partnet" / "samples" / "3763"
+
+
+def sample_path(option: Path | None) -> Path:
+    """The real PartNet sample folder: ``--sample``, else ``$PARTGRAPH_SAMPLE``, else the
+    default beside the repository."""
+    if option is not None:
+        return option
+    env = os.environ.get(SAMPLE_ENV)
+    return Path(env) if env else DEFAULT_SAMPLE
 
 
 def _floor_volume(size: np.ndarray) -> float:
@@ -109,8 +124,14 @@ def _timed(f, v, repeat):
 
 def load_shapes(fixtures: Path, sample: Path | None):
     folders = find_shape_folders(fixtures) if fixtures.exists() else []
-    if sample is not None and sample.exists():
-        folders.append(sample)
+    if sample is not None:
+        if (sample / "result_after_merging.json").is_file():
+            folders.append(sample)
+        else:
+            print(
+                f"real PartNet sample {sample} not found: left out of every table"
+                f" (give --sample PATH or set {SAMPLE_ENV})"
+            )
     return [read_partnet_shape(f) for f in folders]
 
 
@@ -236,11 +257,17 @@ def bench_point_distances(shapes, repeat: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fixtures", type=Path, default=ROOT / "fixtures" / "partnet")
-    parser.add_argument("--sample", type=Path, default=DEFAULT_SAMPLE)
+    parser.add_argument(
+        "--sample",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help=f"real PartNet shape folder (default: ${SAMPLE_ENV}, else {DEFAULT_SAMPLE})",
+    )
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    shapes = load_shapes(args.fixtures, args.sample)
+    shapes = load_shapes(args.fixtures, sample_path(args.sample))
     bench_boxes(shapes, args.repeat)
     bench_distances(shapes, args.repeat)
     bench_point_distances(shapes, args.repeat)

@@ -30,7 +30,7 @@ EDGE_TYPES: tuple[str, ...] = ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
 """Relation types, in the order the model one-hot encodes them."""
 
 EDGE_PARAM_COUNT: dict[str, int] = {"ADJ": 0, "ROT_SYM": 7, "TRANS_SYM": 3, "REF_SYM": 6}
-"""Number of floats in ``Edge.params`` for each type (FORMATS.md)."""
+"""Number of floats in ``Edge.params`` for each type (docs/format.md, section 2.4.1)."""
 
 MAX_CHILDREN = 10
 """StructureNet's n_p: the most children a parent may have in the training subset."""
@@ -195,7 +195,7 @@ class PartMesh:
 class Edge:
     """A relation between children ``part_a`` and ``part_b`` of one parent.
 
-    ``type`` is one of :data:`EDGE_TYPES`; ``params`` follows FORMATS.md (ADJ: none,
+    ``type`` is one of :data:`EDGE_TYPES`; ``params`` follows docs/format.md 2.4.1 (ADJ: none,
     ROT_SYM: pivot(3) axis(3) angle, TRANS_SYM: translation(3), REF_SYM: midpoint(3)
     normal(3)); ``dist`` is the smallest distance (ADJ) or the fitting error of b
     onto a (symmetries).

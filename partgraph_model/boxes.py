@@ -1,7 +1,7 @@
 """Box geometry in torch: quaternion boxes, the unit-cube surface sample set, box distances
 and the symmetry transforms between two boxes.
 
-A box is 10 numbers (the model's layout, FORMATS.md): center(3), size(3) (full edge
+A box is 10 numbers (the model's layout, docs/format.md section 2.12): center(3), size(3) (full edge
 lengths), unit quaternion (w, x, y, z) of the rotation whose columns are the box axes.
 All functions broadcast over leading dimensions ``...``; units are those of the shape.
 """
@@ -243,7 +243,7 @@ def apply_transform(points: Tensor, rotation: Tensor, translation: Tensor) -> Te
 
 def relation_params(a: Tensor, b: Tensor, types: Tensor, cube: CubeSamples) -> list[tuple]:
     """StructureNet edge ``params`` and ``dist`` for relations a -> b between boxes
-    (E, 10), (E, 10), (E,) types, from :func:`sym_transform` (FORMATS.md layout):
+    (E, 10), (E, 10), (E,) types, from :func:`sym_transform` (docs/format.md 2.4.1 layout):
 
     ADJ: () and the smallest distance between the two boxes' samples; ROT_SYM: pivot(3),
     axis(3), angle; TRANS_SYM: translation(3); REF_SYM: midpoint(3), normal(3). For

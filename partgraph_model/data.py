@@ -1,6 +1,6 @@
 """Dataset loading and batching of part trees for the hierarchical VAE.
 
-A dataset is the StructureNet layout (FORMATS.md section 2): ``<root>/<cat>_hier/*.json``
+A dataset is the StructureNet layout (docs/format.md section 2): ``<root>/<cat>_hier/*.json``
 plus split lists; the label vocabulary is ``<root>/<cat>_hier/semantics.txt`` when present,
 else the category's bundled semantics.
 

@@ -1,4 +1,4 @@
-"""Reader for a raw PartNet shape folder (FORMATS.md section 1).
+"""Reader for a raw PartNet shape folder (docs/format.md section 1).
 
 ``read_partnet_shape(folder)`` returns a :class:`partgraph.hierarchy.Shape` whose
 parts carry their meshes: a leaf holds the union of its obj files, cleaned

@@ -1,4 +1,4 @@
-"""The StructureNet dataset format (FORMATS.md section 2), read and written exactly.
+"""The StructureNet dataset format (docs/format.md section 2), read and written exactly.
 
 Layout for category ``Chair`` under a dataset root::
 

@@ -5,7 +5,7 @@ children and returns :class:`partgraph.hierarchy.Edge` objects (a -> b once, a <
 indices into the list); :func:`annotate_relations` does it for every parent of a
 :class:`partgraph.hierarchy.Shape` from the children's subtree meshes.
 
-Rules (StructureNet paper; FORMATS.md for the params):
+Rules (StructureNet paper; docs/format.md section 2.4 for the params):
 
 * ``ADJ``: exact smallest surface distance < ``adj_ratio`` x mean bounding-sphere
   radius of the two parts; ``dist`` = that distance;

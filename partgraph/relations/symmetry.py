@@ -2,7 +2,7 @@
 
 A transform is a pair (M (3, 3), t (3,)) acting as ``x -> M x + t`` on points (N, 3).
 For a pair of parts (a, b) the relation holds when ``T(a) ~ b``; the params follow
-StructureNet's layout and conventions (FORMATS.md):
+StructureNet's layout and conventions (docs/format.md, section 2.4.1):
 
 * ``TRANS_SYM``: translation (3): ``b = a + t``;
 * ``REF_SYM``: a point on the mirror plane (the midpoint of the two centroids
