@@ -196,9 +196,9 @@ class Edge:
     """A relation between children ``part_a`` and ``part_b`` of one parent.
 
     ``type`` is one of :data:`EDGE_TYPES`; ``params`` follows docs/format.md 2.4.1 (ADJ: none,
-    ROT_SYM: pivot(3) axis(3) angle, TRANS_SYM: translation(3), REF_SYM: midpoint(3)
-    normal(3)); ``dist`` is the smallest distance (ADJ) or the fitting error of b
-    onto a (symmetries).
+    ROT_SYM: pivot(3) axis(3) angle, TRANS_SYM: translation(3), REF_SYM: point(3)
+    normal(3)); ``dist`` is the smallest surface distance (ADJ) or the fitting error
+    of the transform mapping a onto b, the larger of the two directions (symmetries).
     """
 
     part_a: int
