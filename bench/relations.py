@@ -236,6 +236,7 @@ def main() -> None:
     counts = {m: empty_counts() for m in methods}
     times = {m: [] for m in methods}
     n_parents = n_pairs = 0
+    sizes: list[tuple[int, int]] = []  # (triangles, most siblings) per shape
     annotate_relations(_with_boxes(folders[0]), config)  # warm caches and imports
     for folder in folders:
         truth = json.loads((folder / "ground_truth.json").read_text())
@@ -243,6 +244,9 @@ def main() -> None:
         bare = read_partnet_shape(folder)
         n_parents += sum(1 for p in shape.parts() if len(p.children) >= 2)
         n_pairs += sum(len(p.children) * (len(p.children) - 1) // 2 for p in shape.parts())
+        sizes.append(
+            (len(shape.root.subtree_mesh().faces), max(len(p.children) for p in shape.parts()))
+        )
         runs = (
             ("partgraph", shape, lambda s=shape: annotate_relations(s, config), True),
             ("partgraph (fits boxes)", bare, lambda s=bare: _annotate_fresh(s, config), True),
@@ -294,8 +298,33 @@ def main() -> None:
                 f"{name:<24}{kind:<11}{c.tp:>6}{c.extra:>7}{c.fp:>6}{c.fn:>6}{c.tn:>7}"
                 f"{c.excluded:>6}"
             )
+    print_size_classes(sizes, times)
     print("\nnear miss (issue example: a leg vs a translated copy / a 20%-shorter leg):")
     print("\n".join(_near_miss_demo()))
+
+
+SIZE_CLASSES = (
+    ("triangles < 5k", lambda t, s: t < 5_000),
+    ("triangles 5k-50k", lambda t, s: 5_000 <= t < 50_000),
+    ("triangles >= 50k", lambda t, s: t >= 50_000),
+    ("siblings < 10", lambda t, s: s < 10),
+    ("siblings 10-29", lambda t, s: 10 <= s < 30),
+    ("siblings >= 30", lambda t, s: s >= 30),
+)
+
+
+def print_size_classes(sizes: list[tuple[int, int]], times: dict) -> None:
+    """CPU time per size class (by triangles, by the most siblings under a parent):
+    the released detector's total over partgraph's, same shapes, same run."""
+    print("\nper size class (CPU s summed over the class; ratio = released / partgraph):")
+    print(f"{'class':<20}{'shapes':>7}{'partgraph s':>13}{'released s':>12}{'ratio':>8}")
+    for name, member in SIZE_CLASSES:
+        chosen = [i for i, (t, s) in enumerate(sizes) if member(t, s)]
+        if not chosen:
+            continue
+        ours = sum(times["partgraph"][i][1] for i in chosen)
+        theirs = sum(times["released (re-impl.)"][i][1] for i in chosen)
+        print(f"{name:<20}{len(chosen):>7}{ours:>13.2f}{theirs:>12.2f}{theirs / ours:>7.1f}x")
 
 
 def _annotate_fresh(shape: Shape, config: RelationConfig) -> None:
