@@ -18,6 +18,7 @@ All lengths are in shape units.
 from __future__ import annotations
 
 import itertools
+import math
 
 import fcl
 import numpy as np
@@ -200,43 +201,83 @@ def _hull_vertices(points: np.ndarray) -> np.ndarray:
         return unique_rows(points)[0]
 
 
-def _circumsphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
+# The support sets below have at most 5 points: plain float arithmetic on tuples is
+# several times faster than numpy calls on arrays this small.
+Vec = tuple[float, float, float]
+
+
+def _sub(p: Vec, q: Vec) -> Vec:
+    return (p[0] - q[0], p[1] - q[1], p[2] - q[2])
+
+
+def _dot(p: Vec, q: Vec) -> float:
+    return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+
+
+def _solve(gram: list[list[float]], rhs: list[float]) -> list[float] | None:
+    """Solution of the k x k system (k <= 3) by Cramer's rule; None when it is
+    near-singular relative to its size (the affinely dependent case)."""
+    k = len(rhs)
+    det = _det(gram)
+    size = max(abs(v) for row in gram for v in row)
+    if abs(det) <= 1e-20 * size**k:
+        return None
+    out = []
+    for col in range(k):
+        swapped = [[rhs[r] if c == col else gram[r][c] for c in range(k)] for r in range(k)]
+        out.append(_det(swapped) / det)
+    return out
+
+
+def _det(m: list[list[float]]) -> float:
+    if len(m) == 1:
+        return m[0][0]
+    if len(m) == 2:
+        return m[0][0] * m[1][1] - m[0][1] * m[1][0]
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+
+
+def _circumsphere(points: list[Vec]) -> tuple[Vec, float] | None:
     """Smallest sphere through all of 1-4 points (centre in their affine hull), or
     None when they are affinely dependent (then a smaller subset decides)."""
     p0 = points[0]
     if len(points) == 1:
-        return p0.copy(), 0.0
-    a = points[1:] - p0
-    gram = a @ a.T
-    rhs = 0.5 * np.einsum("ij,ij->i", a, a)
-    # Reject near-singular systems relative to the subset's size.
-    if abs(np.linalg.det(gram)) <= 1e-20 * np.max(np.abs(gram)) ** len(a):
+        return p0, 0.0
+    a = [_sub(p, p0) for p in points[1:]]
+    gram = [[_dot(u, v) for v in a] for u in a]
+    coeff = _solve(gram, [0.5 * _dot(u, u) for u in a])
+    if coeff is None:
         return None
-    center = p0 + np.linalg.solve(gram, rhs) @ a
-    return center, float(np.linalg.norm(points - center, axis=1).max())
+    center = tuple(p0[i] + sum(c * u[i] for c, u in zip(coeff, a, strict=True)) for i in range(3))
+    return center, max(math.dist(p, center) for p in points)
 
 
-def _small_ball(support: list[np.ndarray], new: np.ndarray) -> tuple[list, np.ndarray, float]:
+def _small_ball(support: list[Vec], new: Vec) -> tuple[list[Vec], Vec, float]:
     """Minimal ball of ``support`` (<= 4 points) plus ``new``, which must lie on its
     boundary; brute force over the subsets containing ``new``."""
-    others = np.array(support).reshape(-1, 3)
-    every = np.vstack([others, new[None]])
-    scale = float(np.ptp(every, axis=0).max()) or 1.0
-    best: tuple[list, np.ndarray, float] | None = None
-    for k in range(0, min(len(others), 3) + 1):
-        for subset in itertools.combinations(range(len(others)), k):
-            chosen = np.vstack([others[list(subset)], new[None]])
+    every = [*support, new]
+    scale = max(max(p[i] for p in every) - min(p[i] for p in every) for i in range(3)) or 1.0
+    best: tuple[list[Vec], Vec, float] | None = None
+    for k in range(0, min(len(support), 3) + 1):
+        for subset in itertools.combinations(support, k):
+            chosen = [*subset, new]
             sphere = _circumsphere(chosen)
             if sphere is None:
                 continue
             center, radius = sphere
             if best is not None and radius >= best[2]:
                 continue
-            if np.linalg.norm(every - center, axis=1).max() <= radius + 1e-12 * scale:
-                best = (list(chosen), center, radius)
+            if max(math.dist(p, center) for p in every) <= radius + 1e-12 * scale:
+                best = (chosen, center, radius)
     if best is None:  # numerically impossible for distinct points; be safe anyway
-        center = 0.5 * (every.min(axis=0) + every.max(axis=0))
-        best = (list(every), center, float(np.linalg.norm(every - center, axis=1).max()))
+        lo = [min(p[i] for p in every) for i in range(3)]
+        hi = [max(p[i] for p in every) for i in range(3)]
+        center = tuple(0.5 * (lo[i] + hi[i]) for i in range(3))
+        best = (every, center, max(math.dist(p, center) for p in every))
     return best
 
 
@@ -260,13 +301,14 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.
     first = candidates[np.argmax(np.linalg.norm(candidates - candidates.mean(axis=0), axis=1))]
-    support, center, radius = [first], first.copy(), 0.0
+    support, center, radius = [tuple(first.tolist())], tuple(first.tolist()), 0.0
     for _ in range(10 * len(candidates) + 10):
-        dist = np.linalg.norm(candidates - center, axis=1)
+        dist = np.linalg.norm(candidates - np.array(center), axis=1)
         far = int(np.argmax(dist))
         if dist[far] <= radius + 1e-12 * scale:
             break
-        support, center, radius = _small_ball(support, candidates[far])
+        support, center, radius = _small_ball(support, tuple(candidates[far].tolist()))
+    center = np.array(center)
     # Report the radius that truly contains every input point.
     radius = float(np.linalg.norm(pts - center, axis=1).max())
     return center, radius
