@@ -162,10 +162,13 @@ class Box:
 
 @dataclass(frozen=True, eq=False)
 class PartMesh:
-    """A triangle mesh: ``vertices`` (V, 3) float64, ``faces`` (F, 3) int64."""
+    """A triangle mesh: ``vertices`` (V, 3) float64, ``faces`` (F, 3) int64.
+    ``clean``: made by :func:`partgraph.geometry.mesh.clean_mesh`, so cleaning it
+    again changes nothing (and is skipped)."""
 
     vertices: np.ndarray
     faces: np.ndarray
+    clean: bool = False
 
     def __post_init__(self) -> None:
         v = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
@@ -180,6 +183,8 @@ class PartMesh:
         """One mesh holding all triangles of ``meshes`` (vertex arrays stacked)."""
         if not meshes:
             return PartMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+        if len(meshes) == 1:
+            return meshes[0]  # immutable: sharing it is safe, and it stays clean
         offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
         return PartMesh(
             np.concatenate([m.vertices for m in meshes]),

@@ -72,11 +72,15 @@ def remove_unreferenced_vertices(mesh: PartMesh) -> PartMesh:
 
 def clean_mesh(mesh: PartMesh) -> PartMesh:
     """Weld identical vertices, drop degenerate and duplicate (double-sided) triangles
-    and unreferenced vertices. Deterministic: the result depends only on the input."""
+    and unreferenced vertices. Deterministic: the result depends only on the input.
+    A mesh this function made is returned as it is (cleaning is idempotent)."""
+    if mesh.clean:
+        return mesh
     mesh = merge_duplicate_vertices(mesh)
     mesh = remove_degenerate_faces(mesh)
     mesh = remove_duplicate_faces(mesh)
-    return remove_unreferenced_vertices(mesh)
+    mesh = remove_unreferenced_vertices(mesh)
+    return PartMesh(mesh.vertices, mesh.faces, clean=True)
 
 
 def surface_area(mesh: PartMesh) -> float:
