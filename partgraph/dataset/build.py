@@ -86,8 +86,12 @@ def box_stage(shape: Shape) -> None:
     hulls: dict[int, np.ndarray] = {}
     for part in reversed(shape.parts()):  # preorder reversed: children before parents
         own = [part.mesh.vertices] if part.mesh is not None else []
-        points = np.concatenate(own + [hulls[c.id] for c in part.children] or [np.zeros((0, 3))])
-        hull = hulls[part.id] = hull_points(points)
+        pieces = own + [hulls[c.id] for c in part.children]
+        if len(pieces) == 1 and not own:
+            hull = pieces[0]  # a chain link: its only child's hull, as it is
+        else:
+            hull = hull_points(np.concatenate(pieces or [np.zeros((0, 3))]))
+        hulls[part.id] = hull
         key = hashlib.sha1(hull.tobytes()).digest() + str(hull.shape).encode()
         if key not in fitted:
             try:

@@ -71,6 +71,7 @@ _CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating 
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
 _STARTS = 2  # face-flush candidates refined by the local search
+_FLUSH_FAMILIES = 64  # most face directions a flush search tries (largest hull area first)
 _GRID_SIZE = 600  # global rotation grid evaluated for extra starts
 _GRID_STARTS = 2
 _RIDGE_ROUNDS = 2
@@ -263,6 +264,10 @@ class _HullData:
         )
         self.edge_faces = np.stack([face, other], axis=1)
         self.normals = hull.equations[:, :3]
+        tri = hull.points[hull.simplices]
+        self.areas = 0.5 * np.linalg.norm(
+            np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1
+        )
 
 
 def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
@@ -472,7 +477,15 @@ def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
     key = np.round(canon, 9)
     order = np.lexsort(key.T[::-1])
     new_run = np.r_[True, np.any(key[order][1:] != key[order][:-1], axis=1)]
-    axes = canon[np.sort(order[new_run])]
+    firsts = order[new_run]
+    if len(firsts) > _FLUSH_FAMILIES:
+        # Finely tessellated curved hulls have thousands of face directions: try the
+        # directions of the most hull area (a box's optimum is flush with a big face
+        # far more often; the local search starts from the grid and PCA too).
+        family_area = np.add.reduceat(data.areas[order], np.flatnonzero(new_run))
+        top = np.argsort(-family_area, kind="stable")[:_FLUSH_FAMILIES]
+        firsts = firsts[top]
+    axes = canon[np.sort(firsts)]
     rotations, volumes = _best_rectangles(data, axes)
     # Different flush faces often give the same box: keep distinct volumes only.
     chosen: list[int] = []
