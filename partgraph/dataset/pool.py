@@ -21,6 +21,7 @@ import signal
 import time
 from collections import deque
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
@@ -38,6 +39,7 @@ PRELOAD = [
 ]
 
 
+_BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
 _LONGEST_WAIT_S = 3600.0  # poll() takes no larger timeout than ~24 days; an hour is plenty
 
 
@@ -77,6 +79,33 @@ class _Worker:
     conn: Connection
     task: ShapeTask | None = None
     started: float = 0.0
+
+
+@contextmanager
+def _blas_threads(count: int) -> Iterator[None]:
+    """While workers start: BLAS threads per worker, as the forkserver (started with
+    the first worker) reads them when it imports numpy. Two workers on two cores,
+    each with two BLAS threads, fought over the cores (the box stage's matrix
+    products): 1.40x on 2 workers. A value the user set wins."""
+    saved = {name: os.environ.get(name) for name in _BLAS_THREAD_VARIABLES}
+    for name in _BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(name, str(count))
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def available_cores() -> int:
+    """The cores this process may use (the default worker count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -143,7 +172,9 @@ class ShapePool:
         """Build records of ``tasks`` as they finish (any order). Closing the iterator
         (or Ctrl-C) kills the workers at once; every file they write is atomic."""
         pending = deque(tasks)
-        self._workers = [self._start() for _ in range(min(self.size, len(tasks)))]
+        count = min(self.size, len(tasks))
+        with _blas_threads(max(1, available_cores() // count)):
+            self._workers = [self._start() for _ in range(count)]
         try:
             while True:
                 for worker in self._workers:

@@ -9,7 +9,6 @@ files are computed from the files (timing in ``stats.json`` aside).
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -33,7 +32,7 @@ from partgraph.dataset.fingerprint import (
     settings_digest,
 )
 from partgraph.dataset.lock import BuildLock
-from partgraph.dataset.pool import ShapePool, largest_first
+from partgraph.dataset.pool import ShapePool, available_cores, largest_first
 from partgraph.dataset.progress import Progress
 from partgraph.dataset.scan import ShapeEntry, in_shard, scan_shapes, select
 from partgraph.dataset.stats import finalize
@@ -59,14 +58,6 @@ class BuildSummary:
     wall_s: float = 0.0
     stats: dict[str, Any] | None = None
     records: list[dict[str, Any]] = field(default_factory=list, repr=False)
-
-
-def default_workers() -> int:
-    """The cores this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def _select(config: BuildConfig) -> tuple[list[ShapeEntry], list[ShapeEntry]]:
@@ -167,7 +158,7 @@ def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str,
         return iter(())
     if config.dask_scheduler:
         return _dask(tasks, config.dask_scheduler)
-    workers = min(config.workers or default_workers(), len(tasks))
+    workers = min(config.workers or available_cores(), len(tasks))
     if workers == 1 and config.shape_timeout is None:
         return _in_process(tasks)  # nothing to time out: no worker process needed
     return ShapePool(workers, config.shape_timeout).run(largest_first(tasks))
