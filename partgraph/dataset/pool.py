@@ -82,14 +82,14 @@ class _Worker:
 
 
 @contextmanager
-def _blas_threads(count: int) -> Iterator[None]:
-    """While workers start: BLAS threads per worker, as the forkserver (started with
-    the first worker) reads them when it imports numpy. Two workers on two cores,
-    each with two BLAS threads, fought over the cores (the box stage's matrix
-    products): 1.40x on 2 workers. A value the user set wins."""
+def _one_blas_thread() -> Iterator[None]:
+    """While workers start: one BLAS thread a worker, read by the forkserver (started
+    with the first worker, then kept for the process) when it imports numpy. A
+    worker is one core: two workers with two BLAS threads each fought over two
+    cores in the box stage's matrix products. A value the user set wins."""
     saved = {name: os.environ.get(name) for name in _BLAS_THREAD_VARIABLES}
     for name in _BLAS_THREAD_VARIABLES:
-        os.environ.setdefault(name, str(count))
+        os.environ.setdefault(name, "1")
     try:
         yield
     finally:
@@ -172,9 +172,8 @@ class ShapePool:
         """Build records of ``tasks`` as they finish (any order). Closing the iterator
         (or Ctrl-C) kills the workers at once; every file they write is atomic."""
         pending = deque(tasks)
-        count = min(self.size, len(tasks))
-        with _blas_threads(max(1, available_cores() // count)):
-            self._workers = [self._start() for _ in range(count)]
+        with _one_blas_thread():
+            self._workers = [self._start() for _ in range(min(self.size, len(tasks)))]
         try:
             while True:
                 for worker in self._workers:
