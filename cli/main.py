@@ -31,8 +31,8 @@ class LazyCommand(NamedTuple):
 COMMANDS: dict[str, LazyCommand] = {
     "make-fixtures": LazyCommand(
         "cli.fixtures:make_fixtures_command",
-        "Write procedural Chair/Table/StorageFurniture shapes in PartNet's folder format, "
-        "each with a ground_truth.json of its built-in relations.",
+        "Write procedural Chair/Table/StorageFurniture (and Bed) shapes in PartNet's folder"
+        " format, each with a ground_truth.json of its built-in relations.",
     ),
     "build-dataset": LazyCommand(
         "cli.dataset:build_dataset_command",

@@ -22,9 +22,9 @@ import math
 
 import fcl
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
-from partgraph.geometry.mesh import clean_mesh, unique_rows
+from partgraph.geometry.hull import hull_points
+from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import Box, PartMesh
 
 
@@ -190,17 +190,6 @@ def box_gap(box_a: Box, box_b: Box) -> float:
 # Minimal enclosing sphere
 
 
-def _hull_vertices(points: np.ndarray) -> np.ndarray:
-    """The points that can lie on the enclosing sphere: convex hull vertices (all
-    points when the hull is degenerate, e.g. flat or collinear input)."""
-    if len(points) <= 4:
-        return points
-    try:
-        return points[ConvexHull(points).vertices]
-    except QhullError:
-        return unique_rows(points)[0]
-
-
 # The support sets below have at most 5 points: plain float arithmetic on tuples is
 # several times faster than numpy calls on arrays this small.
 Vec = tuple[float, float, float]
@@ -296,7 +285,7 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
         raise ValueError("bounding_sphere of an empty point set")
     if not np.all(np.isfinite(pts)):
         raise ValueError("bounding_sphere: points must be finite")
-    candidates = _hull_vertices(pts)
+    candidates = hull_points(pts)  # only hull vertices can lie on the sphere
     scale = float(np.ptp(candidates, axis=0).max()) or 1.0
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.
