@@ -24,6 +24,7 @@ from partgraph.dataset.config import (
     shape_seed,
 )
 from partgraph.dataset.fingerprint import (
+    BuildRefusedError,
     build_settings,
     check_merge,
     check_settings,
@@ -206,7 +207,7 @@ def _check_overwrite_covers(
         return
     left = sorted({e.category for e in covered} - {e.category for e in entries})
     if left:
-        raise BuildConfigError(
+        raise BuildRefusedError(
             f"--overwrite with new settings would leave {', '.join(left)} in --out"
             f" {config.out} built with the old ones: add --category all, or choose a new --out"
         )
