@@ -196,3 +196,11 @@ def test_a_shape_past_its_time_limit_is_recorded_and_retried(built, tmp_path):
     assert not list(out.glob("*_hier/*[0-9].json"))
     summary = build_dataset(_config(root, out, workers=2))  # a rerun retries them
     assert summary.written == len(SHAPES) and summary.failed == 0
+
+
+def test_overwrite_with_new_settings_must_cover_every_category_in_the_folder(folder):
+    root, out = folder
+    with pytest.raises(BuildRefusedError, match="would leave StorageFurniture, Table"):
+        build_dataset(_config(root, out, category="Chair", points=200, overwrite=True))
+    summary = build_dataset(_config(root, out, category="Chair", overwrite=True))  # same settings
+    assert summary.written == 2
