@@ -388,8 +388,20 @@ def _start(root: Path, out: Path, workers: int) -> subprocess.Popen:
         str(workers),
     ]
     return subprocess.Popen(
-        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
+        preexec_fn=_default_sigint,
     )
+
+
+def _default_sigint() -> None:
+    # A job started in the background of a non-interactive shell (as CI may run us)
+    # inherits SIGINT ignored, and Python then keeps it ignored: give the child the
+    # terminal's default, as a user pressing Ctrl-C has.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_written(out: Path, count: int, process: subprocess.Popen) -> None:
