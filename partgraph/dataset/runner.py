@@ -193,17 +193,20 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
     with BuildLock(config.out, config.shard):
         settings = build_settings(config)
         check_settings(config, settings)
-        _check_overwrite_covers(config, entries, covered)
+        _check_overwrite_covers(config, settings, entries, covered)
         record_settings(config, settings)
         return _build_locked(config, entries, covered, settings_digest(settings), start)
 
 
 def _check_overwrite_covers(
-    config: BuildConfig, entries: list[ShapeEntry], covered: list[ShapeEntry]
+    config: BuildConfig,
+    settings: dict[str, Any],
+    entries: list[ShapeEntry],
+    covered: list[ShapeEntry],
 ) -> None:
     """``--overwrite`` with new settings must rebuild every category in the folder, or
     the ones it leaves would keep the old settings under the new fingerprint."""
-    if not config.overwrite or not settings_changed(config.out, build_settings(config)):
+    if not config.overwrite or not settings_changed(config.out, settings):
         return
     left = sorted({e.category for e in covered} - {e.category for e in entries})
     if left:
