@@ -16,6 +16,7 @@ from typing import NamedTuple
 import click
 
 from partgraph import __version__
+from partgraph.errors import PartgraphError
 
 
 class LazyCommand(NamedTuple):
@@ -132,6 +133,14 @@ class LazyGroup(click.Group):
                 rows.append((name, command.get_short_help_str(limit)))
         with formatter.section("Commands"):
             formatter.write_dl(rows)
+
+    def invoke(self, ctx: click.Context):
+        """Run the command; a :class:`PartgraphError` (bad input or settings) is printed
+        as one ``Error: ...`` line with exit status 1, without a traceback."""
+        try:
+            return super().invoke(ctx)
+        except PartgraphError as exc:
+            raise click.ClickException(str(exc)) from None
 
 
 def load_command(target: str) -> click.Command:

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
+
 EDGE_TYPES: tuple[str, ...] = ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
 """Relation types, in the order the model one-hot encodes them."""
 
@@ -36,7 +38,7 @@ MAX_CHILDREN = 10
 """StructureNet's n_p: the most children a parent may have in the training subset."""
 
 
-class HierarchyError(ValueError):
+class HierarchyError(PartgraphError, ValueError):
     """A tree violates the data model; the message names the shape and the part."""
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from partgraph.errors import PartgraphError
 from partgraph.io.atomic import write_atomic
 from partgraph_model.model import ModelConfig, StructureNetVAE
 
@@ -24,7 +25,7 @@ FORMAT = "partgraph.structurenet-box"
 VERSION = 1
 
 
-class CheckpointError(ValueError):
+class CheckpointError(PartgraphError, ValueError):
     """A checkpoint file is missing, unreadable, unsafe or not a partgraph checkpoint."""
 
 

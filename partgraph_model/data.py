@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, MAX_CHILDREN, HierarchyError, Shape
 from partgraph.io.semantics import Semantics, SemanticsError, bundled_semantics, read_semantics
 from partgraph.io.structurenet import (
@@ -29,14 +30,12 @@ from partgraph.io.structurenet import (
     hier_dir,
     read_shape_json,
     read_split_list,
+    semantics_path,
     split_list_path,
 )
 
-SEMANTICS_FILE = "semantics.txt"
-"""Name of the category semantics file build-dataset writes into ``<cat>_hier``."""
 
-
-class DatasetError(ValueError):
+class DatasetError(PartgraphError, ValueError):
     """A dataset cannot be trained on; the message names the shape, the part and the reason."""
 
 
@@ -46,7 +45,7 @@ class DatasetError(ValueError):
 
 def find_semantics(root: str | os.PathLike, category: str) -> Semantics:
     """``<root>/<cat>_hier/semantics.txt``, else the bundled vocabulary, else DatasetError."""
-    path = hier_dir(root, category) / SEMANTICS_FILE
+    path = semantics_path(root, category)
     if path.is_file():
         try:
             return read_semantics(path, category)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import torch
 
+from partgraph.errors import PartgraphError
 
-class DeviceError(ValueError):
+
+class DeviceError(PartgraphError, ValueError):
     """The requested device cannot be used on this machine."""
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph_model.boxes import unit_cube_samples
@@ -254,7 +255,7 @@ def write_metrics(path: str | os.PathLike, result: dict) -> Path:
     return write_text_atomic(path, json.dumps(result, indent=2, sort_keys=True) + "\n")
 
 
-class EvalError(ValueError):
+class EvalError(PartgraphError, ValueError):
     """An evaluation cannot start (no dataset known for the run, empty split...)."""
 
 

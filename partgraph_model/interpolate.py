@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from partgraph.errors import PartgraphError
 from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Part, Shape
 from partgraph_model.data import collate
@@ -33,7 +34,7 @@ from partgraph_model.model import StructureNetVAE
 from partgraph_model.pointcloud.geometry import write_decoded_shape
 
 
-class InterpolationError(ValueError):
+class InterpolationError(PartgraphError, ValueError):
     """Interpolation cannot run; the message names the shape, the part and the reason."""
 
 

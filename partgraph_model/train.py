@@ -29,6 +29,7 @@ from pathlib import Path
 
 import torch
 
+from partgraph.errors import PartgraphError
 from partgraph.io.atomic import write_text_atomic
 from partgraph_model.checkpoint import (
     load_checkpoint,
@@ -46,7 +47,7 @@ METRICS_FILE = "metrics.csv"
 LAST, BEST = "last.pt", "best.pt"
 
 
-class RunError(ValueError):
+class RunError(PartgraphError, ValueError):
     """A run folder cannot be started or resumed (exists already, config mismatch...)."""
 
 

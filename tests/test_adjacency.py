@@ -10,12 +10,11 @@ from partgraph.geometry.distance import bounding_sphere
 from partgraph.hierarchy import PartMesh
 from partgraph.relations.adjacency import (
     adjacency_distance,
-    adjacency_threshold,
     exact_distance,
     sphere_gap,
 )
 from partgraph.relations.detect import RelationConfig, detect_sibling_relations
-from partgraph.relations.features import prepare_part
+from partgraph.relations.features import pair_threshold, prepare_part
 
 
 def _box(size, centre) -> PartMesh:
@@ -81,7 +80,7 @@ def test_sphere_gap_is_a_lower_bound_and_far_pairs_skip_the_exact_query():
     a, b = prepare_part(SEAT), prepare_part(_leg(0.3))
     assert sphere_gap(a, b) <= exact_distance(a, b) + 1e-12
     far = prepare_part(_box([0.05, 0.4, 0.05], [5.0, 0.0, 0.0]))
-    threshold = adjacency_threshold(a, far)
+    threshold = pair_threshold(a, far)
     assert sphere_gap(a, far) > threshold
     assert adjacency_distance(a, far, threshold) is None
     assert far._bvh is None  # decided without building the hierarchy

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from partgraph.geometry.distance import (
-    EmptyMeshError,
+    DegenerateMeshError,
     bounding_sphere,
     closest_points,
     pairwise_surface_distances,
@@ -230,11 +230,11 @@ def test_empty_meshes_raise_clear_errors():
     box = _mesh(trimesh.creation.box())
     empty = PartMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
     degenerate = PartMesh(np.zeros((3, 3)), np.array([[0, 1, 2]]))
-    with pytest.raises(EmptyMeshError, match="mesh_b"):
+    with pytest.raises(DegenerateMeshError, match="mesh_b"):
         surface_distance(box, empty)
     with pytest.raises(ValueError, match="mesh_a"):
         surface_distance(degenerate, box)
-    with pytest.raises(EmptyMeshError, match="mesh 1"):
+    with pytest.raises(DegenerateMeshError, match="mesh 1"):
         pairwise_surface_distances([box, empty])
 
 

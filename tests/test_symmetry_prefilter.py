@@ -14,9 +14,8 @@ from partgraph.relations.detect import (
     RelationConfig,
     could_be_symmetric,
     detect_sibling_relations,
-    symmetry_threshold,
 )
-from partgraph.relations.features import prepare_part
+from partgraph.relations.features import pair_threshold, prepare_part
 
 
 def _board(width: float, centre_y: float, length: float = 1.0) -> PartMesh:
@@ -29,7 +28,7 @@ def test_two_boards_of_different_width_are_symmetric_as_the_rule_says():
     wide, narrow = _board(0.147, 0.0), _board(0.111, 0.4)
     a, b = prepare_part(wide), prepare_part(narrow)
     assert abs(a.area - b.area) > 0.2 * max(a.area, b.area)  # the old filter dropped them
-    threshold = symmetry_threshold(a, b)
+    threshold = pair_threshold(a, b)
     error = (0.147 - 0.111) / 2  # the wide board's long edges stick out this far
     assert 0.5 * threshold < error < threshold
     assert could_be_symmetric(a, b, threshold)
@@ -46,7 +45,7 @@ def test_two_boards_of_different_width_are_symmetric_as_the_rule_says():
 )
 def test_boards_too_different_for_the_rule_are_dropped_before_any_fit(width, length):
     a, b = prepare_part(_board(0.147, 0.0)), prepare_part(_board(width, 0.4, length))
-    threshold = symmetry_threshold(a, b)
+    threshold = pair_threshold(a, b)
     assert not could_be_symmetric(a, b, threshold)
     edges = detect_sibling_relations([a.mesh, b.mesh], ["slat", "slat"], RelationConfig())
     assert not [e for e in edges if e.type != "ADJ"]

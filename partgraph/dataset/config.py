@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import MAX_CHILDREN
 
 ALL_CATEGORIES = "all"
@@ -27,7 +28,7 @@ DEFAULT_SHAPE_TIMEOUT_S = 600.0
 short enough that a stuck one does not hold a worker for hours."""
 
 
-class BuildConfigError(ValueError):
+class BuildConfigError(PartgraphError, ValueError):
     """An option of ``build-dataset`` is invalid; the message says which and why."""
 
 

@@ -37,11 +37,12 @@ from partgraph.dataset.pool import ShapePool, available_cores, largest_first
 from partgraph.dataset.progress import Progress
 from partgraph.dataset.scan import ShapeEntry, in_shard, scan_shapes, select
 from partgraph.dataset.stats import finalize
+from partgraph.errors import PartgraphError
 from partgraph.io.atomic import TEMP_PREFIX
 from partgraph.io.structurenet import geo_dir, hier_dir
 
 
-class DaskUnavailableError(RuntimeError):
+class DaskUnavailableError(PartgraphError, RuntimeError):
     """``--dask-scheduler`` was given but dask.distributed is not installed."""
 
 

@@ -19,13 +19,14 @@ from typing import Any
 
 from partgraph.dataset.config import BUNDLED_SPLITS
 from partgraph.dataset.scan import anno_sort_key
+from partgraph.errors import PartgraphError
 from partgraph.io.structurenet import SPLITS, split_list_path, write_split_list
 
 SPLIT_WEIGHTS: tuple[int, ...] = (7, 1, 2)
 """Hashed split: of every 10 hash buckets, 7 train, 1 val, 2 test."""
 
 
-class SplitFileError(ValueError):
+class SplitFileError(PartgraphError, ValueError):
     """An official split file is malformed; the message names the file."""
 
 

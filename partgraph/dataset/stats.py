@@ -22,11 +22,14 @@ from partgraph.dataset.splits import write_splits
 from partgraph.hierarchy import EDGE_TYPES, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.semantics import Semantics, semantics_for, write_semantics
-from partgraph.io.structurenet import StructureNetFormatError, hier_dir, read_shape_json
+from partgraph.io.structurenet import (
+    StructureNetFormatError,
+    read_shape_json,
+    semantics_path,
+)
 
 STATS_FILE = "stats.json"
 REPORT_FILE = "report.jsonl"
-SEMANTICS_FILE = "semantics.txt"
 
 
 def is_other_label(label: str) -> bool:
@@ -154,7 +157,7 @@ def _finalize_category(
     lists and semantics file."""
     disk = _read_category(out, category, entries)
     vocabulary = semantics_for(category, disk.shapes.values())
-    write_semantics(hier_dir(out, category) / SEMANTICS_FILE, vocabulary)
+    write_semantics(semantics_path(out, category), vocabulary)
     clean, report, kinds = _flag(disk, entries, vocabulary, max_children)
     written = list(disk.shapes)
     failed = sum(disk.failed_by_reason.values())

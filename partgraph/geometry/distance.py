@@ -23,12 +23,13 @@ import math
 import fcl
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.geometry.hull import hull_points
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import Box, PartMesh
 
 
-class EmptyMeshError(ValueError):
+class DegenerateMeshError(PartgraphError, ValueError):
     """A distance was asked for a mesh with no (non-degenerate) triangles."""
 
 
@@ -39,7 +40,7 @@ class EmptyMeshError(ValueError):
 def _clean_nonempty(mesh: PartMesh, name: str) -> PartMesh:
     cleaned = clean_mesh(mesh)
     if cleaned.is_empty:
-        raise EmptyMeshError(
+        raise DegenerateMeshError(
             f"{name} has no non-degenerate triangles ({len(mesh.faces)} faces,"
             f" {len(mesh.vertices)} vertices): a surface distance needs a surface"
         )
@@ -74,7 +75,7 @@ def bvh_distance(
 
 def closest_points(mesh_a: PartMesh, mesh_b: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     """Exact smallest surface distance and a pair of closest points (3,), (3,) on
-    ``mesh_a`` and ``mesh_b``. Raises :class:`EmptyMeshError` for an empty mesh."""
+    ``mesh_a`` and ``mesh_b``. Raises :class:`DegenerateMeshError` for an empty mesh."""
     a = mesh_bvh(_clean_nonempty(mesh_a, "mesh_a"))
     b = mesh_bvh(_clean_nonempty(mesh_b, "mesh_b"))
     return bvh_distance(a, b)
@@ -85,7 +86,7 @@ def surface_distance(mesh_a: PartMesh, mesh_b: PartMesh) -> float:
 
     0 when any two triangles touch or intersect. Uses FCL's bounding-volume
     hierarchies with exact triangle-triangle distances (double precision).
-    Raises :class:`EmptyMeshError` (a ValueError) when a mesh has no triangles.
+    Raises :class:`DegenerateMeshError` (a ValueError) when a mesh has no triangles.
     """
     return closest_points(mesh_a, mesh_b)[0]
 
@@ -94,7 +95,7 @@ def pairwise_surface_distances(meshes: list[PartMesh]) -> np.ndarray:
     """(n, n) symmetric matrix of exact surface distances, zero diagonal.
 
     Builds each mesh's hierarchy once and reuses it for all n (n - 1) / 2 pairs
-    (the sibling pairs of one parent). Raises :class:`EmptyMeshError` naming the
+    (the sibling pairs of one parent). Raises :class:`DegenerateMeshError` naming the
     index of an empty mesh.
     """
     objects = [mesh_bvh(_clean_nonempty(m, f"mesh {i}")) for i, m in enumerate(meshes)]

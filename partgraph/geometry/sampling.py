@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.geometry.mesh import clean_mesh, triangle_areas
 from partgraph.hierarchy import PartMesh, Shape
 
 
-class ZeroAreaError(ValueError):
+class ZeroAreaError(PartgraphError, ValueError):
     """A mesh to sample has no surface (no triangles, or all of zero area)."""
 
 

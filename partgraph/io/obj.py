@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import PartMesh
 
 
-class ObjParseError(ValueError):
+class ObjParseError(PartgraphError, ValueError):
     """An OBJ file could not be parsed; the message names the file and line."""
 
 

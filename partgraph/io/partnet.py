@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import Part, PartMesh, Shape
 from partgraph.io.obj import ObjParseError, read_obj
@@ -33,7 +34,7 @@ MESH_FOLDERS = ("objs", "textured_objs")
 _PLAIN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]*$")
 
 
-class PartNetError(ValueError):
+class PartNetError(PartgraphError, ValueError):
     """A PartNet shape folder cannot be read. ``shape``, ``node`` and ``reason`` are kept."""
 
     def __init__(self, shape: str, node: str | None, reason: str) -> None:

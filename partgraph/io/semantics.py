@@ -18,13 +18,14 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
 
 LABEL_TYPES = ("leaf", "subcomponents", "subtypes")
 
 
-class SemanticsError(ValueError):
+class SemanticsError(PartgraphError, ValueError):
     """A semantics file is malformed or a label is not in the vocabulary."""
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_PARAM_COUNT, Box, Edge, HierarchyError, Part, Shape
 from partgraph.io.atomic import write_bytes_atomic, write_text_atomic
 
@@ -34,7 +35,7 @@ CLEAN_SUBSET_SUFFIX = "_no_other_less_than_10_parts"
 SPLITS = ("train", "val", "test")
 
 
-class StructureNetFormatError(ValueError):
+class StructureNetFormatError(PartgraphError, ValueError):
     """A StructureNet file is malformed; the message names the file, node and reason."""
 
 
@@ -46,6 +47,15 @@ def hier_dir(root: str | os.PathLike, category: str) -> Path:
 def geo_dir(root: str | os.PathLike, category: str) -> Path:
     """``<root>/<category lower-cased>_geo``."""
     return Path(root) / f"{category.lower()}_geo"
+
+
+SEMANTICS_FILE = "semantics.txt"
+
+
+def semantics_path(root: str | os.PathLike, category: str) -> Path:
+    """``<root>/<cat>_hier/semantics.txt``: the category's label vocabulary, which
+    build-dataset writes and training reads."""
+    return hier_dir(root, category) / SEMANTICS_FILE
 
 
 # ---------------------------------------------------------------------------

@@ -17,11 +17,6 @@ from partgraph.geometry.distance import box_gap, bvh_distance
 from partgraph.relations.features import PartGeometry
 
 
-def adjacency_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
-    """The adjacency threshold (shape units) of a pair: ``ratio`` x mean sphere radius."""
-    return ratio * (a.radius + b.radius) / 2.0
-
-
 def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
     """Lower bound (shape units) of the surface distance: the gap between the two
     bounding spheres (0 when they overlap)."""

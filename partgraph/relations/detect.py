@@ -26,13 +26,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
-from partgraph.relations.adjacency import adjacency_distance, adjacency_threshold
-from partgraph.relations.features import PartGeometry, prepare_part
+from partgraph.relations.adjacency import adjacency_distance
+from partgraph.relations.features import PartGeometry, pair_threshold, prepare_part
 from partgraph.relations.symmetry import FitSettings, fit_symmetry
 
 
-class RelationError(ValueError):
+class RelationError(PartgraphError, ValueError):
     """Relations could not be computed; the message names the shape and the part."""
 
 
@@ -67,11 +68,6 @@ class RelationConfig:
             raise ValueError(f"RelationConfig.samples must be at least 16, got {self.samples}")
 
 
-def symmetry_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
-    """The symmetry threshold (shape units) of a pair: ``ratio`` x mean sphere radius."""
-    return ratio * (a.radius + b.radius) / 2.0
-
-
 def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bool:
     """Sound pre-filter: False only when no rigid motion or mirror can map a within
     ``threshold`` of b both ways (two-way Hausdorff distance). The bounding-sphere
@@ -89,12 +85,12 @@ def pair_relations(
     """(type, params, dist) of every relation that holds from part a to part b."""
     found = []
     if "ADJ" in config.types:
-        distance = adjacency_distance(a, b, adjacency_threshold(a, b, config.adj_ratio))
+        distance = adjacency_distance(a, b, pair_threshold(a, b, config.adj_ratio))
         if distance is not None:
             found.append(("ADJ", (), distance))
     if not test_symmetry:
         return found
-    threshold = symmetry_threshold(a, b, config.sym_ratio)
+    threshold = pair_threshold(a, b, config.sym_ratio)
     if not could_be_symmetric(a, b, threshold):
         return found
     for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first

@@ -174,6 +174,13 @@ class PartGeometry:
         return self._bvh
 
 
+def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
+    """Threshold (shape units) of a sibling pair for both relation rules: ``ratio`` x
+    the mean bounding-sphere radius (``adj_ratio`` for adjacency, ``sym_ratio`` for the
+    symmetry fitting error)."""
+    return ratio * (a.radius + b.radius) / 2.0
+
+
 def prepare_part(
     mesh: PartMesh, samples: int = 256, seed: int = 0, box: Box | None = None
 ) -> PartGeometry | None:

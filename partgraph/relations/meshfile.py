@@ -20,6 +20,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from partgraph.errors import PartgraphError
 from partgraph.geometry.mesh import merge_duplicate_vertices, remove_unreferenced_vertices
 from partgraph.hierarchy import Part, PartMesh, Shape
 from partgraph.io.obj import ObjParseError, parse_obj
@@ -29,7 +30,7 @@ SPLIT_MODES: tuple[str, ...] = ("objects", "components")
 _COPY_SUFFIX = re.compile(r"[\s._\-]*\d+$")
 
 
-class MeshFileError(ValueError):
+class MeshFileError(PartgraphError, ValueError):
     """A mesh file could not be read as parts; the message names the file and reason."""
 
 

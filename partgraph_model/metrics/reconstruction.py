@@ -35,6 +35,7 @@ import fcl
 import numpy as np
 import torch
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, Box, Part, Shape
 from partgraph_model.boxes import (
     CubeSamples,
@@ -60,7 +61,7 @@ EVAL_CUBE_PER_SIDE = 6
 """Samples per face side of the unit-cube sample set used by E_P, E_rc, E_gc (216 a box)."""
 
 
-class ReconstructionMetricError(ValueError):
+class ReconstructionMetricError(PartgraphError, ValueError):
     """A shape pair cannot be scored; the message names the shape, the part and the reason."""
 
 

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Box, Shape
 
 
-class SamplingError(ValueError):
+class SamplingError(PartgraphError, ValueError):
     """A shape has no box surface to sample; the message names the shape."""
 
 

@@ -38,6 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Box, Part, Shape
 from partgraph.io.semantics import Semantics
 from partgraph.io.structurenet import StructureNetFormatError, geo_dir, read_points_npz
@@ -55,7 +56,7 @@ BOX_TRIM = 0.01
 """Fraction of a cloud's points allowed outside its box at each end of each axis."""
 
 
-class PointCloudDataError(ValueError):
+class PointCloudDataError(PartgraphError, ValueError):
     """A dataset's clouds cannot be used by the point-cloud model; names shape and reason."""
 
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from partgraph.errors import PartgraphError
 from partgraph.io.atomic import write_atomic, write_text_atomic
 from partgraph.io.structurenet import (
     StructureNetFormatError,
@@ -61,11 +62,11 @@ TRAIN_KEYS = LOSS_KEYS[:-1]
 measured on the validation split only."""
 
 
-class PartDataError(ValueError):
+class PartDataError(PartgraphError, ValueError):
     """The part clouds of a dataset cannot be used; names the shape, the part and why."""
 
 
-class PartCheckpointError(ValueError):
+class PartCheckpointError(PartgraphError, ValueError):
     """A part autoencoder checkpoint or run folder is missing, foreign or corrupt."""
 
 
