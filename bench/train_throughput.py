@@ -144,20 +144,19 @@ def child(args) -> None:
 def pc_model_and_data(args, semantics, data):
     """``--geometry pc``: the point-cloud VAE (part autoencoder of the same feature size,
     random weights: throughput does not depend on them) and the dataset with npz clouds."""
-    from partgraph_model.pointcloud.geometry import (
-        make_pointcloud_model,
-        pc_model_config,
-        pointcloud_dataset,
-    )
+    from partgraph_model.model import ModelConfig
+    from partgraph_model.parts.cloud import cloud_dataset, cloud_model_config, new_cloud_model
     from partgraph_model.pointcloud.part_ae import NUM_POINTS, PartAEConfig, PartAutoencoder
 
     part_ae = PartAutoencoder(PartAEConfig(feat_size=args.feature, num_points=NUM_POINTS))
-    config = pc_model_config(
-        semantics, part_ae, hidden=args.feature, latent=args.feature,
-        match_points=args.match_points, loss_points=args.loss_points,
-    )  # fmt: skip
-    model = make_pointcloud_model(config, part_ae)
-    return model, pointcloud_dataset(data, args.root, "Chair", NUM_POINTS, model.box_encoder)
+    sizes = ModelConfig.from_semantics(
+        semantics, feature=args.feature, hidden=args.feature, latent=args.feature
+    )
+    config = cloud_model_config(
+        sizes, part_ae, match_points=args.match_points, loss_points=args.loss_points
+    )
+    model = new_cloud_model(config, part_ae)
+    return model, cloud_dataset(data, args.root, NUM_POINTS, model.geometry_encoder)
 
 
 def report_pc(args, results: dict, description: str, skipped: int) -> None:

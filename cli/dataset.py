@@ -10,7 +10,6 @@ import click
 from partgraph.dataset import (
     BuildConfig,
     BuildConfigError,
-    DaskUnavailableError,
     build_dataset,
     merge_dataset,
     parse_shard,
@@ -192,12 +191,10 @@ def build_dataset_command(
             _print_totals(merge_dataset(config), out)
             return
         summary = build_dataset(config)
-    except BuildRefusedError as exc:
+    except BuildRefusedError as exc:  # a refusal (exit 1), not a usage error
         raise click.ClickException(str(exc)) from None
     except (BuildConfigError, SplitFileError) as exc:
         raise click.UsageError(str(exc)) from None
-    except DaskUnavailableError as exc:
-        raise click.ClickException(str(exc)) from None
     except KeyboardInterrupt:
         # Shapes on disk are complete; only the dataset-wide files may be stale.
         click.echo(

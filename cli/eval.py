@@ -3,21 +3,11 @@ trained box VAE run."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from partgraph.hierarchy import HierarchyError
-from partgraph.io.semantics import SemanticsError
-from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
-from partgraph_model.device import DeviceError
-from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
-
-USER_ERRORS = (
-    StructureNetFormatError,
-    HierarchyError,
-    SemanticsError,
-    PointCloudDataError,
-    DeviceError,
-)
+from partgraph.io.structurenet import read_shape_json
 
 
 class _Bars:
@@ -40,16 +30,6 @@ class _Bars:
     def close(self) -> None:
         for bar in self.bars.values():
             bar.close()
-
-
-def _model_errors():
-    from partgraph_model.checkpoint import CheckpointError
-    from partgraph_model.data import DatasetError
-    from partgraph_model.evaluate import EvalError
-    from partgraph_model.interpolate import InterpolationError
-    from partgraph_model.train import RunError
-
-    return (*USER_ERRORS, CheckpointError, DatasetError, EvalError, InterpolationError, RunError)
 
 
 @click.command("eval")
@@ -92,8 +72,6 @@ def eval_command(run, split, generate, dataset, all_shapes, points, seed, batch_
         result, path = evaluate_run(
             run, settings, dataset, False if all_shapes else None, out, progress=bars
         )
-    except _model_errors() as exc:
-        raise click.ClickException(str(exc)) from None
     finally:
         bars.close()
     click.echo(format_table(result))
@@ -117,24 +95,21 @@ def interpolate_command(run, shape_a, shape_b, steps, out, part, mesh_format, de
     """Decode STEPS codes on the line between SHAPE_A's and SHAPE_B's codes (or, with
     --part, between their part subtrees' features inside SHAPE_A): step_XX.json, box
     meshes and interpolation.png in OUT."""
+    from partgraph_model.checkpoint import load_run_model
     from partgraph_model.data import DatasetError, check_shape
     from partgraph_model.device import resolve_device
     from partgraph_model.interpolate import interpolate
-    from partgraph_model.sample import load_run_model
+    from partgraph_model.parts.registry import geometry_of
 
-    try:
-        model = load_run_model(run, resolve_device(device))
-        shapes = []
-        for path in (shape_a, shape_b):
-            shape = read_shape_json(path, category=model.config.category)
-            shape = with_dataset_points(model, shape, path)  # clouds for a pc model
-            try:
-                check_shape(shape, model.semantics, model.config.max_children)
-            except DatasetError as exc:
-                raise DatasetError(f"cannot encode {path}: {exc}") from None
-            shapes.append(shape)
-        result = interpolate(model, shapes[0], shapes[1], out, steps, part, mesh_format)
-    except _model_errors() as exc:
-        raise click.ClickException(str(exc)) from None
+    model = load_run_model(run, resolve_device(device))
+    paths = [Path(shape_a), Path(shape_b)]
+    shapes = [read_shape_json(path, category=model.config.category) for path in paths]
+    shapes = geometry_of(model).with_dataset_geometry(model, shapes, paths)
+    for shape, path in zip(shapes, paths, strict=True):
+        try:
+            check_shape(shape, model.semantics, model.config.max_children)
+        except DatasetError as exc:
+            raise DatasetError(f"cannot encode {path}: {exc}") from None
+    result = interpolate(model, shapes[0], shapes[1], out, steps, part, mesh_format)
     sizes = ", ".join(str(len(s.parts())) for s in result.shapes)
     click.echo(f"wrote {len(result.shapes)} steps (parts: {sizes}) to {out}")

@@ -9,7 +9,6 @@ import click
 from partgraph.export import export_shape, render_preview
 from partgraph.io.semantics import canonical_category
 from partgraph.io.structurenet import (
-    StructureNetFormatError,
     attach_points,
     read_points_npz,
     read_shape_json,
@@ -59,10 +58,7 @@ def export_command(shapes, out_dir, mesh_format, category, points, png) -> None:
     semantic label, plus a PNG preview with several views and a legend."""
     for name in shapes:
         json_path = Path(name)
-        try:
-            shape = _load(json_path, category, points)
-        except StructureNetFormatError as exc:
-            raise click.ClickException(str(exc)) from None
+        shape = _load(json_path, category, points)
         target = Path(out_dir) if out_dir else json_path.parent
         written = export_shape(shape, target / f"{json_path.stem}.{mesh_format}")
         if png:

@@ -8,13 +8,8 @@ from pathlib import Path
 import click
 
 from partgraph_model.pointcloud.part_ae import PartAEConfig
-from partgraph_model.pointcloud.pretrain import (
-    CONFIG_FILE,
-    PartCheckpointError,
-    PartDataError,
-    PretrainConfig,
-    pretrain,
-)
+from partgraph_model.pointcloud.pretrain import PretrainConfig, pretrain
+from partgraph_model.runs.folder import PART_RUN
 
 
 @click.command("pretrain-parts")
@@ -116,12 +111,12 @@ def pretrain_parts_command(
             device=device,
             model=model,
         )
-        if resume and not (Path(out) / CONFIG_FILE).is_file():
+        if resume and not (Path(out) / PART_RUN.config).is_file():
             raise click.UsageError(f"--resume: {out} holds no run")
         bar = _ProgressBar(progress)
         results = pretrain(config, resume=resume, on_step=bar.step, on_epoch=bar.epoch)
         bar.close()
-    except (PartDataError, PartCheckpointError, ValueError) as exc:
+    except ValueError as exc:  # PretrainConfig's checks; partgraph's errors are ValueErrors too
         raise click.ClickException(str(exc)) from None
     if results:
         last = results[-1]

@@ -1,4 +1,4 @@
-"""``partgraph train``, ``partgraph sample`` and ``partgraph reconstruct``: the box VAE."""
+"""``partgraph train``, ``partgraph sample`` and ``partgraph reconstruct``: the VAE."""
 
 from __future__ import annotations
 
@@ -6,26 +6,9 @@ from pathlib import Path
 
 import click
 
-from partgraph.hierarchy import HierarchyError
-from partgraph.io.semantics import SemanticsError
-from partgraph.io.structurenet import StructureNetFormatError, read_shape_json
-from partgraph_model.checkpoint import CheckpointError
-from partgraph_model.data import DatasetError
-from partgraph_model.device import DeviceError
+from partgraph.io.structurenet import read_shape_json
 from partgraph_model.losses import LossWeights
-from partgraph_model.pointcloud.geometry import PointCloudDataError, with_dataset_points
-from partgraph_model.pointcloud.pretrain import PartCheckpointError
-
-USER_ERRORS = (
-    DeviceError,
-    DatasetError,
-    PointCloudDataError,
-    PartCheckpointError,
-    CheckpointError,
-    SemanticsError,
-    StructureNetFormatError,
-    HierarchyError,
-)
+from partgraph_model.parts.registry import GEOMETRIES, geometry_of
 
 
 def _parse_weights(items: tuple[str, ...]) -> dict[str, float]:
@@ -79,16 +62,16 @@ def _threads(threads: int | None) -> None:
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option(
-    "--geometry", type=click.Choice(["box", "pc"]), default="box", show_default=True,
-    help="Part geometry: oriented boxes, or point clouds (needs --part-encoder).",
+    "--geometry", type=click.Choice(list(GEOMETRIES)), default="box", show_default=True,
+    help="Part geometry: " + "; ".join(f"{k}: {v.summary}" for k, v in GEOMETRIES.items()) + ".",
 )  # fmt: skip
 @click.option(
     "--part-encoder", type=click.Path(exists=True), default=None,
     help="pretrain-parts run (folder or checkpoint): its encoder, frozen, encodes part clouds.",
 )  # fmt: skip
 @click.option(
-    "--match-points", default=128, show_default=True,
-    help="--geometry pc: points per cloud in the matching cost.",
+    "--match-points", type=int, default=None,
+    help="--geometry pc: points per cloud in the matching cost (default 128).",
 )  # fmt: skip
 @click.option("--freeze-part-decoder", is_flag=True, help="--geometry pc: keep it fixed too.")
 def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every,
@@ -98,9 +81,15 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
                   freeze_part_decoder) -> None:  # fmt: skip
     """Train the hierarchical graph VAE on DATASET: part boxes, or part point clouds with
     --geometry pc --part-encoder RUN (a pretrain-parts run)."""
-    from partgraph_model.train import RunError, TrainConfig, train
+    from partgraph_model.model import ModelConfig
+    from partgraph_model.train import TrainConfig, train
 
     _threads(threads)
+    options = {
+        "part_encoder": None if part_encoder is None else str(Path(part_encoder).resolve()),
+        "match_points": match_points,
+        "freeze_decoder": freeze_part_decoder or None,
+    }
     cfg = TrainConfig(
         dataset=str(dataset),
         category=category,
@@ -110,26 +99,21 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
         lr=lr,
         lr_decay_every=lr_decay_every,
         lr_decay_factor=lr_decay_factor,
-        feature=feature_size,
-        hidden=hidden_size or feature_size,
-        latent=latent_size or feature_size,
-        variational=not non_variational,
-        max_depth=max_depth,
+        model=ModelConfig(
+            feature=feature_size,
+            hidden=hidden_size or feature_size,
+            latent=latent_size or feature_size,
+            variational=not non_variational,
+            max_depth=max_depth,
+        ),
         clean_subset=not all_shapes,
         seed=seed,
         device=device,
         weights=_parse_weights(weights),
         geometry=geometry,
-        part_encoder=None if part_encoder is None else str(Path(part_encoder).resolve()),
-        pc_match_points=match_points,
-        freeze_part_decoder=freeze_part_decoder,
+        geometry_options={k: v for k, v in options.items() if v is not None},
     )
-    if geometry == "pc" and part_encoder is None and not resume:
-        raise click.UsageError("--geometry pc needs --part-encoder RUN (see pretrain-parts)")
-    try:
-        result = train(cfg, resume=resume, progress=not no_progress, log=click.echo)
-    except (*USER_ERRORS, RunError) as exc:
-        raise click.ClickException(str(exc)) from None
+    result = train(cfg, resume=resume, progress=not no_progress, log=click.echo)
     click.echo(f"done: {result['epochs']} epochs, best validation loss {result['best_val']:.4f}")
 
 
@@ -145,16 +129,13 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
 @click.option("--device", default="auto", show_default=True)
 def sample_command(run, count, out, seed, mesh_format, device) -> None:
     """Sample COUNT shapes from the trained RUN (folder or checkpoint file)."""
+    from partgraph_model.checkpoint import load_run_model
     from partgraph_model.device import resolve_device
-    from partgraph_model.sample import load_run_model, sample_shapes, write_shapes
-    from partgraph_model.train import RunError
+    from partgraph_model.sample import generate_shapes, write_shapes
 
-    try:
-        model = load_run_model(run, resolve_device(device))
-        shapes = sample_shapes(model, count, seed)
-        write_shapes(shapes, out, mesh_format)
-    except (*USER_ERRORS, RunError) as exc:
-        raise click.ClickException(str(exc)) from None
+    model = load_run_model(run, resolve_device(device))
+    shapes = generate_shapes(model, count, seed)
+    write_shapes(geometry_of(model), shapes, out, mesh_format)
     parts = sum(len(s.parts()) for s in shapes)
     click.echo(f"wrote {count} shapes ({parts} parts) to {out}")
 
@@ -172,21 +153,18 @@ def reconstruct_command(run, shape_json, out, mesh_format, device) -> None:
     """Encode SHAPE_JSON with RUN and decode it: writes <name>_recon.json, its box mesh and
     <name>_recon.png (input beside reconstruction)."""
     from partgraph.export import render_preview
+    from partgraph_model.checkpoint import load_run_model
     from partgraph_model.device import resolve_device
-    from partgraph_model.sample import load_run_model, reconstruct, write_shapes
-    from partgraph_model.train import RunError
+    from partgraph_model.sample import reconstruct_shapes, write_shapes
 
-    try:
-        model = load_run_model(run, resolve_device(device))
-        shape = read_shape_json(shape_json, category=model.config.category)
-        shape = with_dataset_points(model, shape, shape_json)  # clouds for a pc model
-        (recon,) = reconstruct(model, [shape])
-        write_shapes([recon], out, mesh_format, preview=False)
-        render_preview(
-            [shape, recon], Path(out) / f"{recon.name}.png", titles=["input", "reconstruction"]
-        )
-    except (*USER_ERRORS, RunError) as exc:
-        raise click.ClickException(str(exc)) from None
+    model = load_run_model(run, resolve_device(device))
+    shape = read_shape_json(shape_json, category=model.config.category)
+    (shape,) = geometry_of(model).with_dataset_geometry(model, [shape], [Path(shape_json)])
+    (recon,) = reconstruct_shapes(model, [shape], name_suffix="_recon")
+    write_shapes(geometry_of(model), [recon], out, mesh_format, preview=False)
+    render_preview(
+        [shape, recon], Path(out) / f"{recon.name}.png", titles=["input", "reconstruction"]
+    )
     click.echo(
         f"{shape.name}: {len(shape.parts())} parts in, {len(recon.parts())} parts out -> {out}"
     )

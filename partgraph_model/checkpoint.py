@@ -1,32 +1,32 @@
-"""Checkpoints: weights, optimiser, scheduler and RNG state in one file, loaded safely.
+"""Checkpoints of the VAE: weights, optimiser, scheduler and RNG state in one file.
 
-A checkpoint is a ``torch.save`` file holding only tensors, numbers, strings, lists and
-dicts (the model configuration is a JSON string), read back with
-``torch.load(weights_only=True)``: loading never runs code from the file. Writes are
-atomic (temporary file + rename).
+The file format, its safe loading and the run folder's names are
+:mod:`partgraph_model.runs.folder`'s (:data:`~partgraph_model.runs.folder.VAE_RUN`); the
+model configuration is stored as a JSON string, and the part geometry it names
+(:mod:`partgraph_model.parts`) rebuilds the model.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import pickle
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from partgraph.errors import PartgraphError
-from partgraph.io.atomic import write_atomic
 from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.parts.registry import geometry_of
+from partgraph_model.runs.folder import (
+    VAE_RUN,
+    CheckpointError,
+    find_checkpoint,
+    load_checkpoint_file,
+    save_checkpoint_file,
+)
 
-FORMAT = "partgraph.structurenet-box"
-VERSION = 1
-
-
-class CheckpointError(PartgraphError, ValueError):
-    """A checkpoint file is missing, unreadable, unsafe or not a partgraph checkpoint."""
+_RENAMED_MODULES = {"box_encoder.": "geometry_encoder.", "box_decoder.": "geometry_decoder."}
+"""Weights of checkpoints written before the part-geometry modules were renamed."""
 
 
 def save_checkpoint(
@@ -42,8 +42,6 @@ def save_checkpoint(
     JSON-serialisable training state (best validation loss, ...). The torch RNG states
     are saved so a resumed run draws the same numbers as an uninterrupted one."""
     payload = {
-        "format": FORMAT,
-        "version": VERSION,
         "config": model.config.to_json(),
         "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "epoch": int(epoch),
@@ -55,30 +53,27 @@ def save_checkpoint(
         payload["optimizer"] = optimizer.state_dict()
     if scheduler is not None:
         payload["scheduler"] = scheduler.state_dict()
-    return write_atomic(path, lambda f: torch.save(payload, f))
+    return save_checkpoint_file(path, VAE_RUN, payload)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Read a checkpoint onto the CPU with ``weights_only=True``; CheckpointError naming
-    the file and the reason when it cannot be used."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise CheckpointError(f"checkpoint {path} cannot be loaded safely: {reason}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a partgraph StructureNet checkpoint")
-    if payload.get("version") != VERSION:
-        raise CheckpointError(
-            f"checkpoint {path} has version {payload.get('version')}, expected {VERSION}"
-        )
+    """Read a checkpoint onto the CPU safely; CheckpointError naming the file and the
+    reason when it cannot be used."""
+    payload = load_checkpoint_file(path, VAE_RUN)
     for key in ("config", "model", "epoch", "state"):
         if key not in payload:
             raise CheckpointError(f"checkpoint {path} lacks {key!r}")
     return payload
+
+
+def _current_names(weights: dict) -> dict:
+    out = {}
+    for key, value in weights.items():
+        for old, new in _RENAMED_MODULES.items():
+            if key.startswith(old):
+                key = new + key[len(old) :]
+        out[key] = value
+    return out
 
 
 def model_from_checkpoint(
@@ -86,11 +81,9 @@ def model_from_checkpoint(
 ) -> StructureNetVAE:
     """Rebuild the model of a loaded checkpoint (weights must match its config)."""
     try:
-        from partgraph_model.pointcloud.geometry import build_model
-
         config = ModelConfig.from_dict(json.loads(payload["config"]))
-        model = build_model(config)  # box or point-cloud parts, as the config says
-        model.load_state_dict(payload["model"])
+        model = geometry_of(config).model_from_config(config)
+        model.load_state_dict(_current_names(payload["model"]))
     except (ValueError, TypeError, KeyError, RuntimeError) as exc:
         raise CheckpointError(
             f"checkpoint {path}: the weights do not match its config: {exc}"
@@ -101,6 +94,11 @@ def model_from_checkpoint(
 def load_model(path: str | os.PathLike, device: torch.device | str = "cpu") -> StructureNetVAE:
     """A model in eval mode from a checkpoint file."""
     return model_from_checkpoint(load_checkpoint(path), device, path).eval()
+
+
+def load_run_model(run: str | os.PathLike, device: torch.device | str = "cpu") -> StructureNetVAE:
+    """The model of a run folder (its best checkpoint, else its last) or checkpoint file."""
+    return load_model(find_checkpoint(run, VAE_RUN), device)
 
 
 def restore_rng(payload: dict) -> None:

@@ -110,7 +110,9 @@ def load_shapes(
 class ShapeArrays:
     """One tree as arrays over its N nodes in preorder.
 
-    ``boxes`` (N, 10) float32 quaternion boxes; ``labels`` (N,) vocabulary indices;
+    ``geometry`` (N, D) float32 part geometry rows: quaternion boxes (D = 10) as read,
+    point clouds (D = 3P, or 3P + F with cached features) for a point-cloud model;
+    ``labels`` (N,) vocabulary indices;
     ``parent`` (N,) (-1 at the root); ``slot`` (N,) index among the parent's children;
     ``size`` (N,) subtree node count (a subtree is the id range [i, i + size)); ``depth``
     (N,); ``leaf`` (N,) bool; ``edges`` (E, 4): parent id, child a, child b, type index;
@@ -120,7 +122,7 @@ class ShapeArrays:
     """
 
     name: str
-    boxes: np.ndarray
+    geometry: np.ndarray
     labels: np.ndarray
     parent: np.ndarray
     slot: np.ndarray
@@ -166,7 +168,7 @@ def shape_arrays(shape: Shape, semantics: Semantics) -> ShapeArrays:
     leaf = np.array([p.is_leaf for p in parts])
     return ShapeArrays(
         name=shape.name,
-        boxes=np.stack([p.box.to_quat10() for p in parts]).astype(np.float32),
+        geometry=np.stack([p.box.to_quat10() for p in parts]).astype(np.float32),
         labels=np.array([semantics.index(p.full_label) for p in parts], dtype=np.int64),
         parent=parent,
         slot=slot,
@@ -213,7 +215,7 @@ class Level(_Tensors):
     child_graph: Tensor  # (M,) graph index within the level
     child_slot: Tensor  # (M,) index among the parent's children
     child_label: Tensor  # (M,)
-    child_box: Tensor  # (M, 10)
+    child_geometry: Tensor  # (M, D) part geometry rows (see ShapeArrays.geometry)
     child_leaf: Tensor  # (M,) bool
     edge_graph: Tensor  # (E,)
     edge_a: Tensor  # (E,) position of child a in this level's child list
@@ -247,7 +249,7 @@ class TreeBatch(_Tensors):
 
     names: list[str]
     node_shape: Tensor  # (N,)
-    boxes: Tensor  # (N, 10)
+    geometry: Tensor  # (N, D) part geometry rows (see ShapeArrays.geometry)
     labels: Tensor  # (N,)
     leaf: Tensor  # (N,) bool
     root_node: Tensor  # (B,)
@@ -295,7 +297,7 @@ def collate(trees: Sequence[ShapeArrays]) -> TreeBatch:
     """Flatten per-shape arrays into one :class:`TreeBatch` (pure bookkeeping, numpy)."""
     sizes = [len(t.labels) for t in trees]
     offsets = np.cumsum([0] + sizes)
-    boxes = np.concatenate([t.boxes for t in trees])
+    geometry = np.concatenate([t.geometry for t in trees])
     labels = np.concatenate([t.labels for t in trees])
     leaf = np.concatenate([t.leaf for t in trees])
     node_shape = np.repeat(np.arange(len(trees)), sizes)
@@ -341,7 +343,7 @@ def collate(trees: Sequence[ShapeArrays]) -> TreeBatch:
                 child_graph=_long(child_graph),
                 child_slot=_long(slot[children]),
                 child_label=_long(labels[children]),
-                child_box=torch.as_tensor(boxes[children]),
+                child_geometry=torch.as_tensor(geometry[children]),
                 child_leaf=torch.as_tensor(leaf[children]),
                 edge_graph=_long(graph_of[edge_parent[here]]),
                 edge_a=_long(pos[edge_nodes[here, 0]]),
@@ -355,7 +357,7 @@ def collate(trees: Sequence[ShapeArrays]) -> TreeBatch:
     return TreeBatch(
         names=[t.name for t in trees],
         node_shape=_long(node_shape),
-        boxes=torch.as_tensor(boxes),
+        geometry=torch.as_tensor(geometry),
         labels=_long(labels),
         leaf=torch.as_tensor(leaf),
         root_node=_long(offsets[:-1]),

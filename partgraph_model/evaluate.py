@@ -18,16 +18,16 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
+from partgraph.io.structurenet import hier_dir
 from partgraph_model.boxes import unit_cube_samples
 from partgraph_model.device import resolve_device
 from partgraph_model.metrics.generation import (
@@ -42,16 +42,14 @@ from partgraph_model.metrics.reconstruction import (
     summarize,
 )
 from partgraph_model.model import StructureNetVAE
-from partgraph_model.pointcloud import metrics as pc_metrics
+from partgraph_model.parts.registry import geometry_of
+from partgraph_model.sample import ProgressCallback, generate_shapes, reconstruct_shapes
 
 METRICS_FILE = "metrics.json"
 
 PAPER_BOX_AE_CHAIR = {"E_P": 0.062, "E_H": 0.200, "E_R": 0.246, "E_rc": 0.018, "E_gc": 0.023}
 """StructureNet's box autoencoder on PartNet chairs (paper, table 1), for orientation only:
 other data, other protocol details."""
-
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done increment, stage total): drives a progress bar."""
 
 
 @dataclass(frozen=True)
@@ -68,62 +66,23 @@ class EvalSettings:
     limit: int | None = None
 
 
-def _noop(stage: str, done: int, total: int) -> None:
-    return None
-
-
-@torch.no_grad()
-def reconstruct(
-    model: StructureNetVAE,
-    shapes: Sequence[Shape],
-    batch_size: int = 32,
-    progress: Progress = _noop,
-) -> list[Shape]:
-    """Decode the mean code of every shape; the reconstruction keeps the shape's name."""
-    model.eval()
-    out: list[Shape] = []
-    for start in range(0, len(shapes), batch_size):
-        chunk = list(shapes[start : start + batch_size])
-        mu, _ = model.encode(chunk)
-        out.extend(model.decode(mu, [s.name for s in chunk]))
-        progress("reconstruct", len(chunk), len(shapes))
-    return out
-
-
-@torch.no_grad()
-def generate(
-    model: StructureNetVAE, count: int, seed: int = 0, batch_size: int = 32,
-    progress: Progress = _noop,
-) -> list[Shape]:  # fmt: skip
-    """Decode ``count`` codes z ~ N(0, I) drawn from a CPU generator seeded with ``seed``
-    (the same codes on any device)."""
-    model.eval()
-    gen = torch.Generator().manual_seed(seed)
-    z = torch.randn(count, model.config.latent, generator=gen)
-    out: list[Shape] = []
-    for start in range(0, count, batch_size):
-        names = [f"generated_{k:05d}" for k in range(start, min(count, start + batch_size))]
-        out.extend(model.decode(z[start : start + batch_size], names))
-        progress("generate", len(names), count)
-    return out
-
-
 def evaluate_reconstruction(
     model: StructureNetVAE,
     shapes: Sequence[Shape],
     batch_size: int = 32,
-    progress: Progress = _noop,
+    progress: ProgressCallback | None = None,
 ) -> tuple[dict, list[ReconstructionErrors]]:
     """Summary (:func:`~partgraph_model.metrics.reconstruction.summarize`) and per-shape
     errors of the model's reconstructions of ``shapes``."""
-    recons = reconstruct(model, shapes, batch_size, progress)
+    recons = reconstruct_shapes(model, shapes, batch_size=batch_size, progress=progress)
     # The training matching: the model's own unit-cube sample set.
     matcher = hungarian_box_matcher(unit_cube_samples(model.config.cube_per_side))
-    score = pc_metrics.reconstruction_scorer(model)  # E_P on clouds for a pc model
+    geometry = geometry_of(model)  # E_P on this geometry (clouds for a pc model)
     errors = []
     for inp, rec in zip(shapes, recons, strict=True):
-        errors.append(score(inp, rec, matcher))
-        progress("score", 1, len(shapes))
+        errors.append(geometry.reconstruction_errors(inp, rec, matcher))
+        if progress is not None:
+            progress("score", 1, len(shapes))
     return summarize(errors), errors
 
 
@@ -131,21 +90,24 @@ def evaluate_generation(
     model: StructureNetVAE,
     reference: Sequence[Shape],
     settings: EvalSettings,
-    progress: Progress = _noop,
+    progress: ProgressCallback | None = None,
 ) -> dict:
     """Generation metrics of ``settings.generate`` samples against ``reference``."""
-    generated = generate(model, settings.generate, settings.seed, settings.batch_size, progress)
+    names = [f"generated_{k:05d}" for k in range(settings.generate)]
+    generated = generate_shapes(
+        model, settings.generate, settings.seed, names, settings.batch_size, progress
+    )
     # A decoded shape may collapse its boxes; it gets points anyway and scores badly.
-    sample = pc_metrics.shape_sampler(model)  # leaf boxes, or leaf clouds for a pc model
-    gen_pts = sample(generated, settings.points, settings.seed, allow_degenerate=True)
-    ref_pts = sample(list(reference), settings.points, settings.seed)
+    geometry = geometry_of(model)  # points of the leaf boxes, or of the leaf clouds
+    gen_pts = geometry.sample_points(generated, settings.points, settings.seed, True)
+    ref_pts = geometry.sample_points(reference, settings.points, settings.seed)
     total = num_pairs(len(gen_pts), len(ref_pts))
     values = generation_metrics(
         gen_pts,
         ref_pts,
         device=settings.device,
         backend=settings.backend,
-        progress=lambda n: progress("chamfer pairs", n, total),
+        progress=None if progress is None else lambda n: progress("chamfer pairs", n, total),
     )
     protocol = GenerationProtocol(
         num_generated=len(gen_pts),
@@ -168,7 +130,7 @@ def evaluate(
     settings: EvalSettings,
     run: str = "",
     dataset: str = "",
-    progress: Progress = _noop,
+    progress: ProgressCallback | None = None,
 ) -> dict:
     """The full result written to ``metrics.json`` (module docstring)."""
     if not shapes:
@@ -188,7 +150,7 @@ def evaluate(
             "metrics": summary,
             "protocol": ReconstructionProtocol(
                 extra={"matching_cube_per_side": model.config.cube_per_side},
-                **pc_metrics.protocol_fields(model),  # E_P on clouds for a pc model
+                **geometry_of(model).protocol_fields(),  # E_P on clouds for a pc model
             ).to_dict(),
             "paper_box_ae_chair": PAPER_BOX_AE_CHAIR,
             "per_shape": [e.to_dict() for e in errors],
@@ -250,7 +212,7 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def write_metrics(path: str | os.PathLike, result: dict) -> Path:
+def write_metrics_json(path: str | os.PathLike, result: dict) -> Path:
     """``metrics.json``: the result with sorted keys, written atomically."""
     return write_text_atomic(path, json.dumps(result, indent=2, sort_keys=True) + "\n")
 
@@ -262,7 +224,8 @@ class EvalError(PartgraphError, ValueError):
 def resolve_dataset(run: str | os.PathLike, dataset: str | None) -> tuple[str, bool]:
     """The dataset root and whether to use the clean subset lists: ``dataset`` when given,
     else what the run was trained on (its config.json)."""
-    from partgraph_model.train import RunError, load_run_config
+    from partgraph_model.runs.folder import RunError
+    from partgraph_model.train import load_run_config
 
     try:
         cfg = load_run_config(run) if Path(run).is_dir() else None
@@ -281,26 +244,29 @@ def evaluate_run(
     dataset: str | None = None,
     clean: bool | None = None,
     out: str | os.PathLike | None = None,
-    progress: Progress = _noop,
+    progress: ProgressCallback | None = None,
 ) -> tuple[dict, Path]:
     """Evaluate a trained run (folder or checkpoint) on a split of its dataset (or of
     ``dataset``), write ``metrics.json`` (default: in the run folder) and return the result
     and the path written."""
+    from partgraph_model.checkpoint import load_run_model
     from partgraph_model.data import load_shapes
-    from partgraph_model.sample import load_run_model, run_checkpoint
+    from partgraph_model.runs.folder import VAE_RUN, find_checkpoint
 
     root, clean_default = resolve_dataset(run, dataset)
     clean = clean_default if clean is None else clean
     device = resolve_device(settings.device)
     model = load_run_model(run, device)
     shapes = load_shapes(root, model.config.category, settings.split, model.semantics, clean)
-    shapes = pc_metrics.attach_model_points(model, shapes, root)  # clouds for a pc model
+    folder = hier_dir(root, model.config.category)
+    paths = [folder / f"{shape.name}.json" for shape in shapes]
+    shapes = geometry_of(model).with_dataset_geometry(model, shapes, paths)  # pc: clouds
     if settings.limit is not None:
         shapes = shapes[: settings.limit]
     settings = EvalSettings(**{**asdict(settings), "device": str(device)})
-    result = evaluate(model, shapes, settings, str(run_checkpoint(run)), root, progress)
+    result = evaluate(model, shapes, settings, str(find_checkpoint(run, VAE_RUN)), root, progress)
     result["dataset_clean_subset"] = clean
     if out is None:
         folder = Path(run) if Path(run).is_dir() else Path(run).parent
         out = folder / METRICS_FILE
-    return result, write_metrics(out, result)
+    return result, write_metrics_json(out, result)

@@ -31,7 +31,7 @@ from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Part, Shape
 from partgraph_model.data import collate
 from partgraph_model.model import StructureNetVAE
-from partgraph_model.pointcloud.geometry import write_decoded_shape
+from partgraph_model.parts.registry import geometry_of
 
 
 class InterpolationError(PartgraphError, ValueError):
@@ -132,8 +132,9 @@ def interpolate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
+    geometry = geometry_of(model)
     for shape in shapes:
-        files.append(write_decoded_shape(out / f"{shape.anno_id}.json", shape))
+        files.append(geometry.write_shape(out / f"{shape.anno_id}.json", shape))
         if any(p.box is not None for p in shape.leaves()):
             files.extend(export_shape(shape, out / f"{shape.anno_id}.{mesh_format}"))
     what = f"{part} of " if part else ""

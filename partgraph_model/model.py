@@ -11,8 +11,8 @@ Public API (used by eval and interpolation):
 * ``encode(shapes) -> (mu, logvar)`` and ``encode_batch(batch)``;
 * ``decode(z) -> list[Shape]``;
 * ``losses(batch) -> dict[str, Tensor]`` (per-shape terms, see :class:`LossWeights`);
-* part geometry is pluggable: ``box_encoder`` ((..., D) part geometry -> (..., F)) and
-  ``box_decoder`` ((..., F) -> (..., D)) plus the geometry hooks ``shape_arrays``,
+* part geometry is pluggable: ``geometry_encoder`` ((..., D) part geometry -> (..., F)) and
+  ``geometry_decoder`` ((..., F) -> (..., D)) plus the geometry hooks ``shape_arrays``,
   ``geometry_loss``, ``match_cost``, ``unused_geometry_loss``, ``relation_boxes`` and
   ``set_part_geometry``. For boxes D = 10; a subclass (point clouds, D = 3P) overrides
   the modules and hooks and everything else (batching, matching, losses, decoding) is
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -64,11 +64,15 @@ LOSS_NAMES = tuple(LossWeights.names())
 
 @dataclass
 class ModelConfig:
-    """Everything needed to rebuild a model (saved as JSON beside its weights)."""
+    """Everything needed to rebuild a model (saved as JSON beside its weights).
 
-    category: str
-    labels: list[str]
-    label_types: list[str]
+    The sizes and options have their only defaults here; a training run's
+    ``TrainConfig.model`` holds them before the vocabulary (``category``, ``labels``,
+    ``label_types``) is known from the dataset."""
+
+    category: str = ""
+    labels: list[str] = field(default_factory=list)
+    label_types: list[str] = field(default_factory=list)
     feature: int = 256
     hidden: int = 256
     latent: int = 256
@@ -82,6 +86,15 @@ class ModelConfig:
     @classmethod
     def from_semantics(cls, semantics: Semantics, **kwargs) -> ModelConfig:
         return cls(semantics.category, list(semantics.paths), list(semantics.types), **kwargs)
+
+    def with_semantics(self, semantics: Semantics) -> ModelConfig:
+        """This configuration with ``semantics``' vocabulary."""
+        return replace(
+            self,
+            category=semantics.category,
+            labels=list(semantics.paths),
+            label_types=list(semantics.types),
+        )
 
     def semantics(self) -> Semantics:
         return Semantics(self.category, tuple(self.labels), tuple(self.label_types))
@@ -120,7 +133,7 @@ class StructureNetVAE(nn.Module):
         if not roots:
             raise ValueError(f"{c.category}: the vocabulary has no root label")
         self.root_label = roots[0]
-        self.box_encoder = BoxEncoder(c.feature)
+        self.geometry_encoder = BoxEncoder(c.feature)
         self.child_encoder = ChildGraphEncoder(
             c.feature, c.hidden, n_labels, c.max_children, c.iterations
         )
@@ -129,7 +142,7 @@ class StructureNetVAE(nn.Module):
         self.child_decoder = ChildGraphDecoder(
             c.feature, c.hidden, n_labels, c.max_children, c.iterations
         )
-        self.box_decoder = BoxDecoder(c.feature, c.hidden)
+        self.geometry_decoder = BoxDecoder(c.feature, c.hidden)
         self.leaf_classifier = LeafClassifier(c.feature, c.hidden)
         self.register_buffer("valid_child", valid_children_matrix(self.semantics), False)
         cube = unit_cube_samples(c.cube_per_side)
@@ -192,7 +205,7 @@ class StructureNetVAE(nn.Module):
         below = None  # parent features of the level below
         for depth in reversed(range(len(batch.levels))):
             lv = batch.levels[depth]
-            feats = self.box_encoder(lv.child_box)
+            feats = self.geometry_encoder(lv.child_geometry)
             if below is not None:
                 feats = feats.index_copy(0, batch.levels[depth + 1].parent_pos, below)
             if feature_hook is not None:
@@ -204,7 +217,7 @@ class StructureNetVAE(nn.Module):
             below = self.child_encoder(
                 feats, onehot, lv.child_graph, lv.child_slot, lv.num_graphs, src, dst, types
             )
-        root = self.box_encoder(batch.boxes[batch.root_node])
+        root = self.geometry_encoder(batch.geometry[batch.root_node])
         if below is not None:
             root = root.index_copy(0, batch.levels[0].parent_shape, below)
         if feature_hook is not None:
@@ -236,8 +249,8 @@ class StructureNetVAE(nn.Module):
         if self.config.variational:
             out["kl"] = kl_loss(mu, logvar)
         root_feat = self.latent_decoder(z)
-        root_box = self.box_decoder(root_feat)
-        root_gt = batch.boxes[batch.root_node]
+        root_box = self.geometry_decoder(root_feat)
+        root_gt = batch.geometry[batch.root_node]
         for name, value in self.geometry_loss(root_box, root_gt).items():
             out[name] = out[name] + value
         out["leaf"] = out["leaf"] + leaf_loss(
@@ -264,9 +277,9 @@ class StructureNetVAE(nn.Module):
         [(name, values, per child (else per graph))] and the matched children's features
         and boxes."""
         graphs = self.child_decoder(parent)
-        slot_boxes = self.box_decoder(graphs.feats)  # (G, n, 10)
+        slot_boxes = self.geometry_decoder(graphs.feats)  # (G, n, 10)
         g = lv.child_graph
-        slot = assign_rows(self.match_cost(lv.child_box, slot_boxes[g].detach()), g)
+        slot = assign_rows(self.match_cost(lv.child_geometry, slot_boxes[g].detach()), g)
         feats, boxes = graphs.feats[g, slot], slot_boxes[g, slot]
         used = torch.zeros_like(graphs.exists_logits).index_put((g, slot), boxes.new_ones(()))
         edges = torch.zeros_like(graphs.edge_logits)
@@ -275,7 +288,7 @@ class StructureNetVAE(nn.Module):
             one = boxes.new_ones(())
             edges = edges.index_put((lv.edge_graph, sa, sb, lv.edge_type), one)
             edges = edges.index_put((lv.edge_graph, sb, sa, lv.edge_type), one)
-        geometry = self.geometry_loss(boxes, lv.child_box)
+        geometry = self.geometry_loss(boxes, lv.child_geometry)
         valid = self.valid_child[lv.parent_label[g]]
         terms = [
             ("box", geometry["box"], True),
@@ -300,7 +313,7 @@ class StructureNetVAE(nn.Module):
         z = z.to(self.device)
         b = z.shape[0]
         feats = self.latent_decoder(z)
-        root_boxes = self.box_decoder(feats).cpu().double().numpy()
+        root_boxes = self.geometry_decoder(feats).cpu().double().numpy()
         root_leaf = (self.leaf_classifier(feats) > 0).cpu().numpy()
         labels = self.config.labels
         has_children = self.valid_child.any(dim=1).cpu().numpy()
@@ -327,7 +340,7 @@ class StructureNetVAE(nn.Module):
         parent_rows = torch.tensor([f[1] for f in frontier], device=self.device)
         parent_labels = torch.tensor([f[2] for f in frontier], device=self.device)
         graphs = self.child_decoder(rows[parent_rows])
-        boxes = self.box_decoder(graphs.feats)  # (G, n, 10)
+        boxes = self.geometry_decoder(graphs.feats)  # (G, n, 10)
         leaf = self.leaf_classifier(graphs.feats) > 0
         valid = self.valid_child[parent_labels][:, None, :]
         label = graphs.label_logits.masked_fill(~valid, float("-inf")).argmax(-1)

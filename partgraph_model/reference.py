@@ -52,7 +52,7 @@ def encode_part(model: StructureNetVAE, part: Part) -> Tensor:
     like = model.cube_points
     box = _box(part, like)[None]
     if part.is_leaf:
-        return model.box_encoder(box)
+        return model.geometry_encoder(box)
     feats = torch.cat([encode_part(model, c) for c in part.children])
     labels = torch.tensor([model.semantics.index(c.full_label) for c in part.children])
     onehot = F.one_hot(labels.to(like.device), model.num_labels).to(like.dtype)
@@ -78,7 +78,7 @@ def _decode_part(
 ) -> None:
     """Losses of decoding ``part``'s child graph from its feature (1, F), recursively."""
     graphs = model.child_decoder(feat)
-    slot_boxes = model.box_decoder(graphs.feats)[0]  # (n, 10)
+    slot_boxes = model.geometry_decoder(graphs.feats)[0]  # (n, 10)
     gt = torch.stack([_box(c, feat) for c in part.children])
     with torch.no_grad():
         cost = box_distance(gt[:, None, :], slot_boxes[None, :, :], model.cube)
@@ -160,7 +160,7 @@ def shape_losses(
     else:
         z = mu
     feat = model.latent_decoder(z)
-    root_box = model.box_decoder(feat)[0]
+    root_box = model.geometry_decoder(feat)[0]
     gt_root = _box(shape.root, feat)
     out["box"] = _exact_box_distance(model, root_box, gt_root)
     out["orient"] = orientation_loss(root_box, gt_root)

@@ -2,13 +2,10 @@
 checkpoints (``last.pt`` every epoch, ``best.pt`` on the best validation loss), a metrics
 CSV, TensorBoard logs when tensorboard is installed, and exact resumption.
 
-A run folder RUN holds::
-
-    config.json     the resolved configuration (model, training, data), readable JSON
-    metrics.csv     one row per epoch: learning rate, train and validation losses
-    last.pt         state after the latest epoch (weights, optimiser, scheduler, RNG)
-    best.pt         the epoch with the lowest validation loss
-    tensorboard/    event files (only when tensorboard is installed)
+The run folder is :mod:`partgraph_model.runs.folder`'s (:data:`VAE_RUN`), plus
+``tensorboard/`` event files when tensorboard is installed. ``config.json`` holds
+``train`` (this module's :class:`TrainConfig`, without its model part), ``model`` (the
+resolved :class:`ModelConfig`, vocabulary included) and ``data`` (what was read).
 
 Determinism: the shuffling of epoch e is drawn from a generator seeded by (seed, e); the
 reparameterisation noise comes from the torch RNG, whose state every checkpoint keeps;
@@ -18,19 +15,17 @@ that was never interrupted.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import torch
 
-from partgraph.errors import PartgraphError
-from partgraph.io.atomic import write_text_atomic
+from partgraph.io.semantics import Semantics
 from partgraph_model.checkpoint import (
     load_checkpoint,
     model_from_checkpoint,
@@ -41,19 +36,36 @@ from partgraph_model.data import ShapeDataset, find_semantics
 from partgraph_model.device import resolve_device
 from partgraph_model.losses import LossWeights
 from partgraph_model.model import LOSS_NAMES, ModelConfig, StructureNetVAE
+from partgraph_model.parts.registry import geometry_named
+from partgraph_model.runs.folder import (
+    VAE_RUN,
+    RunError,
+    read_config,
+    read_metrics,
+    write_config,
+    write_metrics,
+)
 
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.csv"
-LAST, BEST = "last.pt", "best.pt"
-
-
-class RunError(PartgraphError, ValueError):
-    """A run folder cannot be started or resumed (exists already, config mismatch...)."""
+_OLD_MODEL_KEYS = ("feature", "hidden", "latent", "variational", "max_depth")
+_OLD_PC_KEYS = {
+    "part_encoder": "part_encoder",
+    "pc_match_points": "match_points",
+    "pc_loss_points": "loss_points",
+    "freeze_part_decoder": "freeze_decoder",
+}
+"""``config.json`` keys of runs written before ``TrainConfig`` nested the model's sizes
+and the geometry's options (such runs still resume)."""
 
 
 @dataclass
 class TrainConfig:
-    """Options of ``partgraph train`` (the resolved copy is RUN/config.json)."""
+    """Options of ``partgraph train`` (the resolved copy is RUN/config.json).
+
+    ``model``: the model's sizes and options (its vocabulary comes from the dataset);
+    ``geometry``: a part geometry of :mod:`partgraph_model.parts` with its
+    ``geometry_options`` (for ``pc``: ``part_encoder``, the pretrain-parts run, and
+    optionally ``match_points``, ``loss_points``, ``freeze_decoder``).
+    """
 
     dataset: str
     category: str
@@ -63,22 +75,13 @@ class TrainConfig:
     lr: float = 1e-3
     lr_decay_every: int = 100
     lr_decay_factor: float = 0.9
-    feature: int = 256
-    hidden: int = 256
-    latent: int = 256
-    variational: bool = True
-    max_depth: int = 10
+    model: ModelConfig = field(default_factory=ModelConfig)
     clean_subset: bool = True
     seed: int = 0
     device: str = "auto"
     weights: dict = field(default_factory=lambda: LossWeights().to_dict())
-    # Part geometry: "box", or "pc" (point clouds, partgraph_model.pointcloud) with the
-    # pretrain-parts run whose frozen encoder encodes the part clouds.
     geometry: str = "box"
-    part_encoder: str | None = None
-    pc_match_points: int = 128
-    pc_loss_points: int | None = None
-    freeze_part_decoder: bool = False
+    geometry_options: dict = field(default_factory=dict)
 
     def loss_weights(self) -> LossWeights:
         unknown = set(self.weights) - set(LossWeights.names())
@@ -86,10 +89,33 @@ class TrainConfig:
             raise ValueError(f"unknown loss weights {sorted(unknown)}; known: {LOSS_NAMES}")
         return LossWeights(**{**LossWeights().to_dict(), **self.weights})
 
+    def model_config(self, semantics: Semantics) -> ModelConfig:
+        """The model's configuration with the dataset's vocabulary."""
+        return self.model.with_semantics(semantics)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``config.json``'s ``train`` part (the model is written beside it, resolved)."""
+        raw = asdict(self)
+        del raw["model"]
+        return raw
+
     @classmethod
-    def from_dict(cls, raw: dict) -> TrainConfig:
+    def from_dict(cls, raw: dict, model: dict | None = None) -> TrainConfig:
+        """From ``config.json``'s ``train`` and ``model`` parts (older flat layouts too)."""
+        raw = dict(raw)
+        model = dict(model if model is not None else raw.get("model") or {})
+        for key in _OLD_MODEL_KEYS:
+            if key in raw:
+                model.setdefault(key, raw.pop(key))
+        options = dict(raw.get("geometry_options") or {})
+        for old, new in _OLD_PC_KEYS.items():
+            value = raw.pop(old, None)
+            if raw.get("geometry", "box") != "box" and value is not None:
+                options.setdefault(new, value)
         names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in raw.items() if k in names})
+        values = {k: v for k, v in raw.items() if k in names}
+        values.update(model=ModelConfig.from_dict(model), geometry_options=options)
+        return cls(**values)
 
 
 # ---------------------------------------------------------------------------
@@ -145,23 +171,16 @@ def metrics_columns() -> list[str]:
     return ["epoch", "lr", "seconds"] + [f"train_{t}" for t in terms] + [f"val_{t}" for t in terms]
 
 
-def write_metrics(path: Path, rows: list[dict]) -> None:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=metrics_columns(), lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-    write_text_atomic(path, buffer.getvalue())
+def _formatted(row: dict) -> dict:
+    return {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
 
 
-def read_metrics(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with path.open(newline="") as f:
-        return [
-            {k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()}
-            for row in csv.DictReader(f)
-        ]
+def read_epoch_metrics(path: str | Path) -> list[dict]:
+    """The rows of a run's ``metrics.csv``, as numbers (none when there is no file)."""
+    return [
+        {k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()}
+        for row in read_metrics(path)
+    ]
 
 
 def _tensorboard(out: Path):
@@ -176,43 +195,71 @@ def _tensorboard(out: Path):
 # The loop
 
 
-def _build(cfg: TrainConfig, semantics, device: torch.device):
-    torch.manual_seed(cfg.seed)
-    model_cfg = ModelConfig.from_semantics(
-        semantics,
-        feature=cfg.feature,
-        hidden=cfg.hidden,
-        latent=cfg.latent,
-        variational=cfg.variational,
-        max_depth=cfg.max_depth,
-    )
-    if cfg.geometry != "box":
-        from partgraph_model.pointcloud.geometry import build_train_model
+@dataclass
+class _RunState:
+    """What an epoch updates: the model, its optimiser and scheduler, the epochs done,
+    the best validation loss and the metrics rows so far."""
 
-        model = build_train_model(cfg, semantics).to(device)
-    else:
-        model = StructureNetVAE(model_cfg).to(device)
+    model: StructureNetVAE
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.StepLR
+    epoch: int = 0
+    best: float = math.inf
+    rows: list[dict] = field(default_factory=list)
+    improved: bool = False  # the latest epoch lowered the best validation loss
+
+
+def _optimizer(cfg: TrainConfig, model: StructureNetVAE):
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(
         optimizer, step_size=max(1, cfg.lr_decay_every), gamma=cfg.lr_decay_factor
     )
-    return model, optimizer, scheduler
+    return optimizer, scheduler
 
 
-def _write_config(out: Path, cfg: TrainConfig, model: StructureNetVAE, info: dict) -> None:
-    resolved = {
-        "train": asdict(cfg),
-        "model": json.loads(model.config.to_json()),
-        "data": info,
-    }
-    write_text_atomic(out / CONFIG_FILE, json.dumps(resolved, indent=2, sort_keys=True) + "\n")
+def _new_run(cfg: TrainConfig, semantics: Semantics, device: torch.device) -> _RunState:
+    torch.manual_seed(cfg.seed)
+    model = geometry_named(cfg.geometry).new_model(cfg, semantics).to(device)
+    return _RunState(model, *_optimizer(cfg, model))
+
+
+def _resumed_run(cfg: TrainConfig, device: torch.device) -> _RunState:
+    out = Path(cfg.out)
+    payload = load_checkpoint(out / VAE_RUN.last)
+    model = model_from_checkpoint(payload, device, out / VAE_RUN.last)
+    optimizer, scheduler = _optimizer(cfg, model)
+    optimizer.load_state_dict(payload["optimizer"])
+    scheduler.load_state_dict(payload["scheduler"])
+    restore_rng(payload)
+    epoch = payload["epoch"]
+    best = json.loads(payload["state"]).get("best_val", math.inf)
+    rows = read_epoch_metrics(out / VAE_RUN.metrics)
+    return _RunState(
+        model, optimizer, scheduler, epoch, best, [r for r in rows if r["epoch"] <= epoch]
+    )
+
+
+def _write_config(cfg: TrainConfig, model: StructureNetVAE, info: dict) -> None:
+    resolved = {"train": cfg.to_dict(), "model": asdict(model.config), "data": info}
+    write_config(cfg.out, VAE_RUN, resolved)
 
 
 def load_run_config(out: str | Path) -> TrainConfig:
-    path = Path(out) / CONFIG_FILE
-    if not path.is_file():
-        raise RunError(f"{out} is not a training run: {path} is missing")
-    return TrainConfig.from_dict(json.loads(path.read_text())["train"])
+    raw = read_config(out, VAE_RUN)
+    return TrainConfig.from_dict(raw["train"], raw.get("model"))
+
+
+def _resolved(cfg: TrainConfig, resume: bool) -> TrainConfig:
+    """The configuration to run: a resumed run's own (with this call's ``epochs``)."""
+    if resume:
+        saved = load_run_config(cfg.out)
+        return TrainConfig.from_dict({**asdict(saved), "epochs": cfg.epochs, "out": cfg.out})
+    if (Path(cfg.out) / VAE_RUN.last).exists():
+        raise RunError(
+            f"{cfg.out} already holds a run ({VAE_RUN.last}); pass --resume or another --out"
+        )
+    cfg.geometry_options = geometry_named(cfg.geometry).check_options(cfg.geometry_options)
+    return cfg
 
 
 def train(
@@ -225,12 +272,8 @@ def train(
 
     The dataset is read and checked before anything is written (DatasetError on unknown
     labels, too many children, missing boxes or an empty split)."""
+    cfg = _resolved(cfg, resume)
     out = Path(cfg.out)
-    if resume:
-        saved = load_run_config(out)
-        cfg = TrainConfig.from_dict({**asdict(saved), "epochs": cfg.epochs, "out": cfg.out})
-    elif (out / LAST).exists():
-        raise RunError(f"{out} already holds a run ({LAST}); pass --resume or another --out")
     weights = cfg.loss_weights()
     device = resolve_device(cfg.device)
     semantics = find_semantics(cfg.dataset, cfg.category)
@@ -240,28 +283,12 @@ def train(
     val_data = ShapeDataset.from_split(
         cfg.dataset, cfg.category, "val", semantics, cfg.clean_subset
     )
-
-    model, optimizer, scheduler = _build(cfg, semantics, device)
-    start, best, rows = 0, math.inf, []
+    run = _resumed_run(cfg, device) if resume else _new_run(cfg, semantics, device)
     if resume:
-        payload = load_checkpoint(out / LAST)
-        model = model_from_checkpoint(payload, device, out / LAST)
-        optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        optimizer.load_state_dict(payload["optimizer"])
-        scheduler = torch.optim.lr_scheduler.StepLR(
-            optimizer, step_size=max(1, cfg.lr_decay_every), gamma=cfg.lr_decay_factor
-        )
-        scheduler.load_state_dict(payload["scheduler"])
-        restore_rng(payload)
-        start = payload["epoch"]
-        best = json.loads(payload["state"]).get("best_val", math.inf)
-        rows = [r for r in read_metrics(out / METRICS_FILE) if r["epoch"] <= start]
-        log(f"resuming {out} after epoch {start}")
-    if cfg.geometry != "box":  # the parts are the npz clouds (+ their frozen features)
-        from partgraph_model.pointcloud.geometry import prepare_dataset
-
-        train_data = prepare_dataset(train_data, cfg.dataset, cfg.category, model)
-        val_data = prepare_dataset(val_data, cfg.dataset, cfg.category, model)
+        log(f"resuming {out} after epoch {run.epoch}")
+    geometry = geometry_named(cfg.geometry)
+    train_data = geometry.prepare_dataset(train_data, cfg.dataset, run.model)
+    val_data = geometry.prepare_dataset(val_data, cfg.dataset, run.model)
     info = {
         "semantics": semantics.category,
         "num_labels": len(semantics),
@@ -269,50 +296,60 @@ def train(
         "val_shapes": len(val_data),
         "device": str(device),
     }
-    _write_config(out, cfg, model, info)
+    _write_config(cfg, run.model, info)
     writer = _tensorboard(out)
-    if writer is None and start == 0:
+    if writer is None and run.epoch == 0:
         log("tensorboard is not installed: metrics go to metrics.csv only")
-
-    for epoch in range(start, cfg.epochs):
-        began = time.perf_counter()
-        generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
-        order = torch.randperm(len(train_data), generator=generator).tolist()
-        bar = _progress_bar(progress, len(order), f"epoch {epoch + 1}/{cfg.epochs}")
-        lr = optimizer.param_groups[0]["lr"]
-        train_terms = run_epoch(
-            model, train_data, weights, cfg.batch_size, device, optimizer, order, bar
-        )
-        if bar is not None:
-            bar.close()
-        scheduler.step()
-        val_terms = run_epoch(model, val_data, weights, cfg.batch_size, device)
-        row = {"epoch": epoch + 1, "lr": lr, "seconds": time.perf_counter() - began}
-        row.update({f"train_{k}": v for k, v in train_terms.items()})
-        row.update({f"val_{k}": v for k, v in val_terms.items()})
-        rows.append(row)
-        write_metrics(out / METRICS_FILE, rows)
-        if writer is not None:
-            for key, value in row.items():
-                if key != "epoch":
-                    writer.add_scalar(key.replace("_", "/", 1), value, epoch + 1)
-            writer.flush()
-        improved = val_terms["total"] < best
-        best = min(best, val_terms["total"])
-        state = {"best_val": best, "train": train_terms, "val": val_terms}
-        save_checkpoint(
-            out / LAST, model, optimizer=optimizer, scheduler=scheduler, epoch=epoch + 1,
-            state=state,
-        )  # fmt: skip
-        if improved:
-            save_checkpoint(out / BEST, model, epoch=epoch + 1, state=state)
+    for epoch in range(run.epoch, cfg.epochs):
+        _train_one_epoch(cfg, run, train_data, val_data, weights, device, progress, writer)
         log(
-            f"epoch {epoch + 1}: train {train_terms['total']:.4f}  val {val_terms['total']:.4f}"
-            + ("  (best)" if improved else "")
+            f"epoch {epoch + 1}: train {run.rows[-1]['train_total']:.4f}"
+            f"  val {run.rows[-1]['val_total']:.4f}" + ("  (best)" if run.improved else "")
         )
     if writer is not None:
         writer.close()
-    return {"epochs": max(start, cfg.epochs), "best_val": best, "rows": rows}
+    return {"epochs": max(run.epoch, cfg.epochs), "best_val": run.best, "rows": run.rows}
+
+
+def _train_one_epoch(cfg, run, train_data, val_data, weights, device, progress, writer) -> None:
+    """Epoch ``run.epoch + 1``: train, step the scheduler, validate, then write the metrics
+    row and the checkpoints (``best`` when validation improved)."""
+    epoch, model, optimizer = run.epoch, run.model, run.optimizer
+    began = time.perf_counter()
+    generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+    order = torch.randperm(len(train_data), generator=generator).tolist()
+    bar = _progress_bar(progress, len(order), f"epoch {epoch + 1}/{cfg.epochs}")
+    lr = optimizer.param_groups[0]["lr"]
+    train_terms = run_epoch(
+        model, train_data, weights, cfg.batch_size, device, optimizer, order, bar
+    )
+    if bar is not None:
+        bar.close()
+    run.scheduler.step()
+    val_terms = run_epoch(model, val_data, weights, cfg.batch_size, device)
+    row = {"epoch": epoch + 1, "lr": lr, "seconds": time.perf_counter() - began}
+    row.update({f"train_{k}": v for k, v in train_terms.items()})
+    row.update({f"val_{k}": v for k, v in val_terms.items()})
+    run.rows.append(row)
+    write_metrics(
+        Path(cfg.out) / VAE_RUN.metrics, metrics_columns(), [_formatted(r) for r in run.rows]
+    )
+    if writer is not None:
+        for key, value in row.items():
+            if key != "epoch":
+                writer.add_scalar(key.replace("_", "/", 1), value, epoch + 1)
+        writer.flush()
+    run.improved = val_terms["total"] < run.best
+    run.best = min(run.best, val_terms["total"])
+    run.epoch = epoch + 1
+    state = {"best_val": run.best, "train": train_terms, "val": val_terms}
+    out = Path(cfg.out)
+    save_checkpoint(
+        out / VAE_RUN.last, model, optimizer=optimizer, scheduler=run.scheduler,
+        epoch=run.epoch, state=state,
+    )  # fmt: skip
+    if run.improved:
+        save_checkpoint(out / VAE_RUN.best, model, epoch=run.epoch, state=state)
 
 
 def _progress_bar(enabled: bool, total: int, desc: str):

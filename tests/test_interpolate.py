@@ -13,7 +13,6 @@ from metrics_toy_shapes import random_chairs, toy_chair
 from partgraph.io.semantics import bundled_semantics
 from partgraph.io.structurenet import shape_to_json
 from partgraph_model.data import ShapeDataset
-from partgraph_model.evaluate import reconstruct
 from partgraph_model.interpolate import (
     InterpolationError,
     encode_with_feature,
@@ -23,6 +22,7 @@ from partgraph_model.interpolate import (
 )
 from partgraph_model.losses import LossWeights
 from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.sample import reconstruct_shapes
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_adapter_without_replacement_matches_the_model_encoder(model):
 def test_endpoints_reproduce_the_reconstructions(model, tmp_path):
     a, b = _pair()
     result = interpolate(model, a, b, tmp_path, steps=4)
-    rec_a, rec_b = reconstruct(model, [a])[0], reconstruct(model, [b])[0]
+    rec_a, rec_b = reconstruct_shapes(model, [a])[0], reconstruct_shapes(model, [b])[0]
     assert len(result.shapes) == 4
     _same_tree(result.shapes[0], rec_a)
     _same_tree(result.shapes[-1], rec_b)

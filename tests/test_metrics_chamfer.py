@@ -14,7 +14,7 @@ from partgraph_model.metrics.chamfer import (
     chamfer_pair,
     weighted_chamfer_euclidean,
 )
-from partgraph_model.metrics.sampling import SamplingError, sample_boxes, sample_shape
+from partgraph_model.metrics.sampling import SamplingError, sample_box_surface, sample_boxes
 
 
 def test_hand_computed_values():
@@ -129,12 +129,12 @@ def test_sampling_is_deterministic_and_needs_boxes():
         ],
     )
     shape = Shape(root, anno_id="s1")
-    a, b = sample_shape(shape, 256, seed=7), sample_shape(shape, 256, seed=7)
+    a, b = sample_box_surface(shape, 256, seed=7), sample_box_surface(shape, 256, seed=7)
     assert a.shape == (256, 3) and a.tobytes() == b.tobytes()
-    assert sample_shape(shape, 256, seed=8).tobytes() != a.tobytes()
+    assert sample_box_surface(shape, 256, seed=8).tobytes() != a.tobytes()
     shape.root.children[1].box = None
     with pytest.raises(SamplingError, match=r"shape s1, part 2 \(chair/chair_back\): no box"):
-        sample_shape(shape, 16)
+        sample_box_surface(shape, 16)
     with pytest.raises(SamplingError, match="no surface area"):
         sample_boxes([_box([0, 0, 0], [0, 0, 1])], 8, name="flat")
 

@@ -142,11 +142,11 @@ def test_tensor_shapes_of_every_stage():
     shapes = [random_shape(i) for i in range(3)]
     batch = ShapeDataset(shapes, SEM).batch([0, 1, 2])
     n_labels = len(SEM)
-    assert batch.boxes.shape == (sum(len(s.parts()) for s in shapes), 10)
+    assert batch.geometry.shape == (sum(len(s.parts()) for s in shapes), 10)
     assert len(batch.levels) == max(s.depth() for s in shapes) - 1
     for lv in batch.levels:
         m, g = lv.child_node.shape[0], lv.num_graphs
-        assert lv.child_box.shape == (m, 10) and lv.child_graph.shape == (m,)
+        assert lv.child_geometry.shape == (m, 10) and lv.child_graph.shape == (m,)
         assert int(lv.child_graph.max()) == g - 1 and lv.parent_pos.shape == (g,)
         assert lv.edge_a.shape == lv.edge_b.shape == lv.edge_type.shape
     mu, logvar = model.encode_batch(batch)
@@ -158,7 +158,7 @@ def test_tensor_shapes_of_every_stage():
     assert graphs.label_logits.shape == (3, MAX_CHILDREN, n_labels)
     assert graphs.exists_logits.shape == (3, MAX_CHILDREN)
     assert graphs.edge_logits.shape == (3, MAX_CHILDREN, MAX_CHILDREN, len(EDGE_TYPES))
-    boxes = model.box_decoder(graphs.feats)
+    boxes = model.geometry_decoder(graphs.feats)
     assert boxes.shape == (3, MAX_CHILDREN, 10)
     assert torch.allclose(boxes[..., 6:].norm(dim=-1), torch.ones(3, MAX_CHILDREN))
     assert (boxes[..., 3:6] > 0).all()

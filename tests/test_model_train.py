@@ -25,9 +25,10 @@ from partgraph_model.checkpoint import CheckpointError, load_model, save_checkpo
 from partgraph_model.data import DatasetError, ShapeDataset, find_semantics, load_shapes
 from partgraph_model.losses import LossWeights
 from partgraph_model.model import ModelConfig, StructureNetVAE
-from partgraph_model.sample import reconstruct, sample_shapes, write_shapes
+from partgraph_model.parts.registry import GEOMETRIES
+from partgraph_model.sample import generate_shapes, reconstruct_shapes, write_shapes
 from partgraph_model.synthetic import random_shape, write_random_dataset
-from partgraph_model.train import TrainConfig, read_metrics, train
+from partgraph_model.train import TrainConfig, read_epoch_metrics, train
 
 SEM = bundled_semantics("Chair")
 
@@ -36,7 +37,9 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny_config(root: Path, out: Path, epochs: int, **kwargs) -> TrainConfig:
-    base = dict(epochs=epochs, batch_size=3, feature=16, hidden=16, latent=8, seed=3)
+    base = dict(
+        epochs=epochs, batch_size=3, model=ModelConfig(feature=16, hidden=16, latent=8), seed=3
+    )
     return TrainConfig(dataset=str(root), category="Chair", out=str(out), **{**base, **kwargs})
 
 
@@ -91,7 +94,7 @@ def test_autoencoder_overfits_a_handful_of_shapes():
         total.backward()
         optimizer.step()
         if step % 50 == 0:
-            recon = reconstruct(model.eval(), shapes)
+            recon = reconstruct_shapes(model.eval(), shapes, name_suffix="_recon")
             model.train()
             if all(labels(r) == labels(s) for r, s in zip(recon, shapes, strict=True)):
                 break
@@ -113,7 +116,7 @@ def test_sampled_trees_are_valid_even_when_the_decoder_says_yes_to_everything():
         model.child_decoder.exists.bias.fill_(10.0)
         model.leaf_classifier.out.bias.fill_(-10.0)
         model.child_decoder.edge_exists.bias.fill_(10.0)
-    shapes = sample_shapes(model, 3, seed=5)
+    shapes = generate_shapes(model, 3, seed=5)
     assert max(s.depth() for s in shapes) >= 3
     assert max(s.max_children() for s in shapes) == MAX_CHILDREN
     for shape in shapes:
@@ -172,7 +175,7 @@ def test_run_folder_contents(trained_run):
     config = json.loads((trained_run / "config.json").read_text())
     assert config["train"]["epochs"] == 2 and config["model"]["feature"] == 16
     assert config["data"]["train_shapes"] == 6 and config["data"]["semantics"] == "Chair"
-    rows = read_metrics(trained_run / "metrics.csv")
+    rows = read_epoch_metrics(trained_run / "metrics.csv")
     assert [r["epoch"] for r in rows] == [1, 2]
     assert all(r["val_total"] > 0 and r["train_box"] > 0 for r in rows)
     model = load_model(trained_run / "best.pt")
@@ -192,8 +195,8 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(dataset, tmp_path
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert torch.equal(a["rng_cpu"], b["rng_cpu"])
     assert a["scheduler"] == b["scheduler"]
-    rows_a = read_metrics(tmp_path / "full" / "metrics.csv")
-    rows_b = read_metrics(tmp_path / "part" / "metrics.csv")
+    rows_a = read_epoch_metrics(tmp_path / "full" / "metrics.csv")
+    rows_b = read_epoch_metrics(tmp_path / "part" / "metrics.csv")
     assert [r["train_total"] for r in rows_a] == [r["train_total"] for r in rows_b]
 
 
@@ -302,7 +305,7 @@ def test_semantics_file_in_the_dataset_is_preferred(tmp_path):
 
 def test_write_shapes_round_trips_through_the_structurenet_reader(tmp_path):
     shapes = [random_shape(3)]
-    write_shapes(shapes, tmp_path, "ply", preview=False)
+    write_shapes(GEOMETRIES["box"], shapes, tmp_path, "ply", preview=False)
     back = read_shape_json(tmp_path / f"{shapes[0].name}.json")
     assert [p.full_label for p in back.parts()] == [p.full_label for p in shapes[0].parts()]
     assert (tmp_path / f"{shapes[0].name}.ply").is_file()
@@ -319,7 +322,7 @@ def test_train_cli_options_reach_the_saved_config(dataset, tmp_path):
     config = json.loads((out / "config.json").read_text())
     assert config["model"]["variational"] is False and config["model"]["latent"] == 8
     assert config["train"]["weights"]["box"] == 5.0 and config["train"]["lr"] == 0.002
-    assert read_metrics(out / "metrics.csv")[0]["train_kl"] == 0.0
+    assert read_epoch_metrics(out / "metrics.csv")[0]["train_kl"] == 0.0
     bad = CliRunner().invoke(
         cli, ["train", str(dataset), "--category", "Chair", "--out", str(tmp_path / "x"),
               "--weight", "colour=1"],

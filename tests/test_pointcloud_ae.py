@@ -10,6 +10,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 from partgraph.io.structurenet import geo_dir, split_list_path, write_points_npz
+from partgraph_model.parts.cloud_data import PointCloudDataError
 from partgraph_model.pointcloud.chamfer import pairwise_squared_chamfer, squared_chamfer
 from partgraph_model.pointcloud.part_ae import (
     PartAEConfig,
@@ -19,15 +20,13 @@ from partgraph_model.pointcloud.part_ae import (
     reconstruction_losses,
 )
 from partgraph_model.pointcloud.pretrain import (
-    PartCheckpointError,
-    PartDataError,
     PretrainConfig,
     collect_part_clouds,
     load_part_autoencoder,
     pretrain,
-    read_checkpoint,
 )
 from partgraph_model.pointcloud.toy import make_toy_dataset
+from partgraph_model.runs.folder import PART_RUN, CheckpointError, load_checkpoint_file
 
 POINTS = 256  # fewer than the real 1000 so training tests stay fast
 TINY = PartAEConfig(
@@ -191,17 +190,17 @@ def test_bad_data_fails_naming_the_shape(dataset, tmp_path):
     bad = tmp_path / "bad"
     shutil.copytree(dataset, bad)
     write_points_npz(geo_dir(bad, "Chair") / "1001.npz", np.zeros((3, POINTS, 3)))
-    with pytest.raises(PartDataError, match="shape 1001: npz has 3 rows for 13 nodes"):
+    with pytest.raises(PointCloudDataError, match="shape 1001: npz has 3 rows for 13 nodes"):
         collect_part_clouds(bad, "Chair", "train")
     nan = np.zeros((13, POINTS, 3))
     nan[5, 7] = np.nan
     write_points_npz(geo_dir(bad, "Chair") / "1001.npz", nan)
-    with pytest.raises(PartDataError, match="shape 1001, part 5 .*non-finite"):
+    with pytest.raises(PointCloudDataError, match="shape 1001, part 5 .*non-finite"):
         collect_part_clouds(bad, "Chair", "train")
-    with pytest.raises(PartDataError, match="lists no shapes"):
+    with pytest.raises(PointCloudDataError, match="lists no shapes"):
         collect_part_clouds(dataset, "Chair", "test")
     (geo_dir(bad, "Chair") / "1001.npz").unlink()
-    with pytest.raises(PartDataError, match="shape 1001"):
+    with pytest.raises(PointCloudDataError, match="shape 1001"):
         pretrain(config(bad, tmp_path / "run"))
 
 
@@ -237,13 +236,13 @@ def test_resume_equals_an_uninterrupted_run_and_is_deterministic(dataset, tmp_pa
     pretrain(config(dataset, tmp_path / "split", epochs=1))
     resumed = pretrain(config(dataset, tmp_path / "split", epochs=3), resume=True)
     assert [r.epoch for r in resumed] == [1, 2]
-    full = read_checkpoint(tmp_path / "full" / "checkpoint_last.pt")["model"]
-    split = read_checkpoint(tmp_path / "split" / "checkpoint_last.pt")["model"]
+    full = load_checkpoint_file(tmp_path / "full" / "checkpoint_last.pt", PART_RUN)["model"]
+    split = load_checkpoint_file(tmp_path / "split" / "checkpoint_last.pt", PART_RUN)["model"]
     assert all(torch.equal(full[k], split[k]) for k in full)
     rows = [(tmp_path / r / "metrics.csv").read_text().splitlines() for r in ("full", "split")]
     assert len(rows[0]) == len(rows[1]) == 4
     assert [r.split(",")[3:] for r in rows[0]] == [r.split(",")[3:] for r in rows[1]]
-    with pytest.raises(PartCheckpointError, match="different configuration.*lr"):
+    with pytest.raises(CheckpointError, match="different configuration.*lr"):
         pretrain(config(dataset, tmp_path / "split", epochs=4, lr=1e-2), resume=True)
 
 
@@ -253,17 +252,17 @@ class _Evil:
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path):
-    with pytest.raises(PartCheckpointError, match="no part autoencoder checkpoint"):
+    with pytest.raises(CheckpointError, match="no part autoencoder checkpoint"):
         load_part_autoencoder(tmp_path)
     (tmp_path / "checkpoint_best.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(PartCheckpointError, match="cannot load"):
+    with pytest.raises(CheckpointError, match="cannot load"):
         load_part_autoencoder(tmp_path)
     with open(tmp_path / "checkpoint_best.pt", "wb") as f:
         torch.save({"x": _Evil()}, f, pickle_module=pickle)
-    with pytest.raises(PartCheckpointError, match="cannot load"):
+    with pytest.raises(CheckpointError, match="cannot load"):
         load_part_autoencoder(tmp_path)
     torch.save({"format": "something else"}, tmp_path / "checkpoint_best.pt")
-    with pytest.raises(PartCheckpointError, match="not a part autoencoder"):
+    with pytest.raises(CheckpointError, match="not a part autoencoder"):
         load_part_autoencoder(tmp_path)
 
 

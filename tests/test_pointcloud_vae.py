@@ -11,18 +11,14 @@ from partgraph.hierarchy import MAX_CHILDREN, quaternion_to_rotation
 from partgraph.io.structurenet import geo_dir, write_points_npz
 from partgraph_model.data import ShapeDataset, collate, find_semantics
 from partgraph_model.losses import LossWeights
-from partgraph_model.pointcloud.geometry import (
-    PointCloudDataError,
-    cloud_boxes,
-    make_pointcloud_model,
-    pc_model_config,
-    pointcloud_dataset,
-    rotations_to_quaternions,
-    with_features,
-    write_pointcloud_shape,
-)
+from partgraph_model.model import ModelConfig
+from partgraph_model.parts.cloud import cloud_dataset, cloud_model_config, new_cloud_model
+from partgraph_model.parts.cloud_data import PointCloudDataError
+from partgraph_model.parts.cloud_model import cloud_boxes, rotations_to_quaternions, with_features
+from partgraph_model.parts.registry import GEOMETRIES
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder
 from partgraph_model.pointcloud.toy import make_toy_dataset, sample_box_surfaces
+from partgraph_model.sample import write_shapes
 
 POINTS = 128
 
@@ -34,8 +30,9 @@ def tiny_model(semantics, num_points=POINTS, **kw):
             feat_size=32, num_points=num_points, pointnet_widths=(16, 32), decoder_hidden=64
         )
     )
-    config = pc_model_config(semantics, ae, hidden=32, latent=16, match_points=64, **kw)
-    return make_pointcloud_model(config, ae), ae
+    sizes = ModelConfig.from_semantics(semantics, feature=32, hidden=32, latent=16)
+    config = cloud_model_config(sizes, ae, match_points=64, **kw)
+    return new_cloud_model(config, ae), ae
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +42,7 @@ def toy(tmp_path_factory):
     )
     semantics = find_semantics(root, "Chair")
     data = ShapeDataset.from_split(root, "Chair", "train", semantics)
-    return root, semantics, pointcloud_dataset(data, root, "Chair", POINTS)
+    return root, semantics, cloud_dataset(data, root, POINTS)
 
 
 def random_rotation(rng):
@@ -86,12 +83,12 @@ def test_rotations_to_quaternions_round_trip():
 def test_frozen_part_encoder_stays_frozen_and_losses_fall(toy):
     _, semantics, data = toy
     model, ae = tiny_model(semantics)
-    assert not any(p.requires_grad for p in model.box_encoder.parameters())
-    torch.testing.assert_close(model.box_encoder.encoder.state_dict(), ae.encoder.state_dict())
-    before = {k: v.clone() for k, v in model.box_encoder.state_dict().items()}
-    decoder_before = {k: v.clone() for k, v in model.box_decoder.state_dict().items()}
+    assert not any(p.requires_grad for p in model.geometry_encoder.parameters())
+    torch.testing.assert_close(model.geometry_encoder.encoder.state_dict(), ae.encoder.state_dict())
+    before = {k: v.clone() for k, v in model.geometry_encoder.state_dict().items()}
+    decoder_before = {k: v.clone() for k, v in model.geometry_decoder.state_dict().items()}
     model.train()
-    assert not model.box_encoder.encoder.training
+    assert not model.geometry_encoder.encoder.training
     optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=4e-3)
     weights, batch, history = LossWeights(), data.batch(range(len(data))), []
     for _ in range(12):
@@ -103,9 +100,10 @@ def test_frozen_part_encoder_stays_frozen_and_losses_fall(toy):
         history.append((float(loss.detach()), float(losses["box"].detach().mean())))
     assert history[-1][0] < 0.6 * history[0][0], history
     assert history[-1][1] < history[0][1], history  # the chamfer geometry term itself
-    assert all(torch.equal(v, before[k]) for k, v in model.box_encoder.state_dict().items())
+    assert all(torch.equal(v, before[k]) for k, v in model.geometry_encoder.state_dict().items())
     assert any(
-        not torch.equal(v, decoder_before[k]) for k, v in model.box_decoder.state_dict().items()
+        not torch.equal(v, decoder_before[k])
+        for k, v in model.geometry_decoder.state_dict().items()
     )
 
 
@@ -124,8 +122,8 @@ def test_batched_losses_equal_per_shape_losses(toy):
 def test_cached_part_features_equal_the_encoder(toy):
     _, semantics, data = toy
     model, _ = tiny_model(semantics)
-    cached = [with_features(a, model.box_encoder) for a in data.arrays]
-    assert cached[0].boxes.shape == (len(cached[0].labels), 3 * POINTS + 32)
+    cached = [with_features(a, model.geometry_encoder) for a in data.arrays]
+    assert cached[0].geometry.shape == (len(cached[0].labels), 3 * POINTS + 32)
     eps = torch.zeros(len(data), 16)
     with torch.no_grad():
         mu_plain, _ = model.encode_batch(collate(data.arrays))
@@ -156,7 +154,7 @@ def test_sampled_clouds_have_all_points_and_valid_labels(toy, tmp_path):
             for edge in part.edges:
                 assert 0 <= edge.part_a < len(part.children) > edge.part_b >= 0
         shape.validate(max_children=MAX_CHILDREN, require_boxes=True)
-    files = write_pointcloud_shape(shapes[0], tmp_path)
+    files = write_shapes(GEOMETRIES["pc"], shapes[:1], tmp_path, "ply", preview=False)
     assert [f.name for f in files] == [
         "sample_0000.json",
         "sample_0000.ply",
@@ -178,10 +176,11 @@ def test_clouds_that_do_not_fit_fail_naming_the_shape(toy, tmp_path):
     write_points_npz(geo_dir(bad, "Chair") / "1001.npz", np.zeros((13, 64, 3)))
     data = ShapeDataset.from_split(bad, "Chair", "train", semantics)
     with pytest.raises(PointCloudDataError, match="shape 1001: clouds have 64 points"):
-        pointcloud_dataset(data, bad, "Chair", POINTS)
+        cloud_dataset(data, bad, POINTS)
     with pytest.raises(ValueError, match="feature size"):
         ae = PartAutoencoder(PartAEConfig(feat_size=8, num_points=POINTS))
-        make_pointcloud_model(pc_model_config(semantics, ae, feature=16), ae)
+        sizes = ModelConfig.from_semantics(semantics, feature=16)
+        new_cloud_model(cloud_model_config(sizes, ae), ae)
 
 
 def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
@@ -333,12 +332,10 @@ def test_pc_training_resumes_exactly(toy, tmp_path):
             out=str(tmp_path / out),
             epochs=epochs,
             batch_size=2,
-            feature=32,
-            hidden=32,
-            latent=16,
+            model=ModelConfig(feature=32, hidden=32, latent=16),
             device="cpu",
             geometry="pc",
-            part_encoder=str(tmp_path / "ae"),
+            geometry_options={"part_encoder": str(tmp_path / "ae")},
         )
 
     quiet = {"progress": False, "log": lambda _: None}
@@ -352,5 +349,5 @@ def test_pc_training_resumes_exactly(toy, tmp_path):
     # After two epochs the part encoder is still exactly the pre-trained one.
     pretrained = load_part_autoencoder(tmp_path / "ae").encoder.state_dict()
     assert pretrained and all(
-        torch.equal(full[f"box_encoder.encoder.{k}"], v) for k, v in pretrained.items()
+        torch.equal(full[f"geometry_encoder.encoder.{k}"], v) for k, v in pretrained.items()
     )

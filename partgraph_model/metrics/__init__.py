@@ -10,7 +10,7 @@ from partgraph_model.metrics.reconstruction import (
     summarize,
     top_down_matching,
 )
-from partgraph_model.metrics.sampling import sample_shape, sample_shapes
+from partgraph_model.metrics.sampling import sample_box_surface, sample_box_surfaces
 
 __all__ = [
     "ChamferMatrices",
@@ -21,8 +21,8 @@ __all__ = [
     "chamfer_pair",
     "generation_metrics",
     "reconstruction_errors",
-    "sample_shape",
-    "sample_shapes",
+    "sample_box_surface",
+    "sample_box_surfaces",
     "summarize",
     "top_down_matching",
 ]

@@ -70,7 +70,7 @@ def sample_boxes(
     return origins[face] + uv[:, :1] * edge_u[face] + uv[:, 1:] * edge_v[face]
 
 
-def sample_shape(
+def sample_box_surface(
     shape: Shape, count: int = 2048, seed: int = 0, allow_degenerate: bool = False
 ) -> np.ndarray:
     """``count`` points (count, 3) on the surfaces of the shape's leaf boxes; a leaf
@@ -84,10 +84,10 @@ def sample_shape(
     return sample_boxes(boxes, count, seed, shape.name, allow_degenerate)
 
 
-def sample_shapes(
+def sample_box_surfaces(
     shapes: list[Shape], count: int = 2048, seed: int = 0, allow_degenerate: bool = False
 ) -> np.ndarray:
     """(N, count, 3) float32 samples of many shapes, each with the same ``seed``."""
-    return np.stack([sample_shape(s, count, seed, allow_degenerate) for s in shapes]).astype(
+    return np.stack([sample_box_surface(s, count, seed, allow_degenerate) for s in shapes]).astype(
         np.float32
     )

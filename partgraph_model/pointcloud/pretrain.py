@@ -16,8 +16,6 @@ so a checkpoint file cannot run code. ``resume=True`` continues from
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
@@ -30,44 +28,39 @@ from typing import Any
 import numpy as np
 import torch
 
-from partgraph.errors import PartgraphError
-from partgraph.io.atomic import write_atomic, write_text_atomic
 from partgraph.io.structurenet import (
     StructureNetFormatError,
     geo_dir,
     hier_dir,
-    read_points_npz,
     read_shape_json,
     read_split_list,
     split_list_path,
 )
 from partgraph_model.device import resolve_device
+from partgraph_model.parts.cloud_data import PointCloudDataError, read_part_clouds
 from partgraph_model.pointcloud.part_ae import (
     PartAEConfig,
     PartAutoencoder,
     ReconstructionWeights,
     reconstruction_losses,
 )
+from partgraph_model.runs.folder import (
+    PART_RUN,
+    CheckpointError,
+    find_checkpoint,
+    load_checkpoint_file,
+    metrics_rows,
+    metrics_text,
+    save_checkpoint_file,
+    write_config,
+    write_metrics,
+)
 
-CHECKPOINT_FORMAT = "partgraph-part-autoencoder"
-CHECKPOINT_VERSION = 1
-LAST_CHECKPOINT = "checkpoint_last.pt"
-BEST_CHECKPOINT = "checkpoint_best.pt"
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.csv"
 PART_SELECTIONS = ("all", "leaves")
 LOSS_KEYS = ("total", "chamfer", "center", "scale", "world_chamfer")
 TRAIN_KEYS = LOSS_KEYS[:-1]
 """Training epochs report these; the world-space chamfer costs a second chamfer, so it is
 measured on the validation split only."""
-
-
-class PartDataError(PartgraphError, ValueError):
-    """The part clouds of a dataset cannot be used; names the shape, the part and why."""
-
-
-class PartCheckpointError(PartgraphError, ValueError):
-    """A part autoencoder checkpoint or run folder is missing, foreign or corrupt."""
 
 
 # ---------------------------------------------------------------------------
@@ -97,19 +90,19 @@ def collect_part_clouds(
 
     ``parts`` is ``all`` (every node: leaves and internal nodes, whose clouds the
     decoder also produces) or ``leaves``. ``num_points``, when given, is the point
-    count every cloud must have. Raises :class:`PartDataError` naming the shape and
+    count every cloud must have. Raises :class:`PointCloudDataError` naming the shape and
     part for a missing file, a row count that does not match the hierarchy, a wrong
     point count or non-finite points; and when the split holds no shapes.
     """
     if parts not in PART_SELECTIONS:
-        raise PartDataError(f"parts must be one of {PART_SELECTIONS}, got {parts!r}")
+        raise PointCloudDataError(f"parts must be one of {PART_SELECTIONS}, got {parts!r}")
     list_path = split_list_path(root, category, split, clean)
     try:
         anno_ids = read_split_list(list_path)
     except StructureNetFormatError as exc:
-        raise PartDataError(str(exc)) from None
+        raise PointCloudDataError(str(exc)) from None
     if not anno_ids:
-        raise PartDataError(f"split list {list_path} lists no shapes")
+        raise PointCloudDataError(f"split list {list_path} lists no shapes")
     clouds: list[np.ndarray] = []
     sources: list[tuple[str, int]] = []
     for anno_id in anno_ids:
@@ -126,24 +119,10 @@ def _shape_part_clouds(
 ) -> tuple[np.ndarray, list[int]]:
     try:
         shape = read_shape_json(hier_dir(root, category) / f"{anno_id}.json", category=category)
-        points = read_points_npz(geo_dir(root, category) / f"{anno_id}.npz")
     except StructureNetFormatError as exc:
-        raise PartDataError(str(exc)) from None
-    nodes = shape.parts()
-    if points.ndim != 3 or points.shape[2] != 3:
-        raise PartDataError(f"shape {anno_id}: npz parts must be (N, P, 3), got {points.shape}")
-    if len(points) != len(nodes):
-        raise PartDataError(f"shape {anno_id}: npz has {len(points)} rows for {len(nodes)} nodes")
-    if num_points is not None and points.shape[1] != num_points:
-        raise PartDataError(
-            f"shape {anno_id}: clouds have {points.shape[1]} points, expected {num_points}"
-        )
-    ids = [p.id for p in nodes if parts == "all" or p.is_leaf]
-    for i in ids:
-        if not np.all(np.isfinite(points[i])):
-            raise PartDataError(
-                f"shape {anno_id}, part {i} ({nodes[i].full_label}): non-finite points"
-            )
+        raise PointCloudDataError(str(exc)) from None
+    points = read_part_clouds(geo_dir(root, category) / f"{anno_id}.npz", shape, num_points)
+    ids = [p.id for p in shape.parts() if parts == "all" or p.is_leaf]
     return points[ids], ids
 
 
@@ -193,57 +172,18 @@ class PretrainConfig:
 # Checkpoints
 
 
-def _torch_bytes(obj: Any) -> bytes:
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    return buffer.getvalue()
-
-
-def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
-    """Write a checkpoint dict atomically (tagged with the format and version)."""
-    data = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, **payload}
-    blob = _torch_bytes(data)
-    return write_atomic(path, lambda f: f.write(blob))
-
-
-def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """Load a checkpoint without unpickling arbitrary objects; typed error when bad."""
-    path = Path(path)
-    if not path.is_file():
-        raise PartCheckpointError(f"no part autoencoder checkpoint at {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for corrupt or unsafe files
-        raise PartCheckpointError(f"cannot load checkpoint {path}: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise PartCheckpointError(f"{path} is not a part autoencoder checkpoint")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise PartCheckpointError(f"{path}: unsupported checkpoint version {data.get('version')}")
-    return data
-
-
-def checkpoint_path(run: str | os.PathLike, which: str = "best") -> Path:
-    """The checkpoint file of a run folder (``best`` or ``last``), or ``run`` itself if a file."""
-    run = Path(run)
-    if run.is_file():
-        return run
-    name = {"best": BEST_CHECKPOINT, "last": LAST_CHECKPOINT}.get(which)
-    if name is None:
-        raise ValueError(f"which must be 'best' or 'last', got {which!r}")
-    return run / name
-
-
 def load_part_autoencoder(
     run: str | os.PathLike, device: str | torch.device = "cpu", which: str = "best"
 ) -> PartAutoencoder:
-    """The trained part autoencoder of a ``pretrain-parts`` run folder (or checkpoint file)."""
-    path = checkpoint_path(run, which)
-    data = read_checkpoint(path)
+    """The trained part autoencoder of a ``pretrain-parts`` run folder (its ``which``
+    checkpoint, ``best`` falling back to ``last``) or checkpoint file."""
+    path = find_checkpoint(run, PART_RUN, which)
+    data = load_checkpoint_file(path, PART_RUN)
     try:
         model = PartAutoencoder(PartAEConfig.from_dict(json.loads(data["model_config"])))
         model.load_state_dict(data["model"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PartCheckpointError(f"{path}: bad model in checkpoint: {exc}") from None
+        raise CheckpointError(f"{path}: bad model in checkpoint: {exc}") from None
     return model.to(device)
 
 
@@ -307,18 +247,12 @@ def _train_epoch(
     return {k: v / len(clouds) for k, v in sums.items()}
 
 
-def _metrics_text(rows: list[dict[str, Any]]) -> str:
-    columns = (
+def _metrics_columns() -> list[str]:
+    return (
         ["epoch", "lr", "seconds"]
         + [f"train_{k}" for k in TRAIN_KEYS]
         + [f"val_{k}" for k in LOSS_KEYS]
     )
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({c: row.get(c, "") for c in columns})
-    return buffer.getvalue()
 
 
 def _metrics_row(result: EpochResult) -> dict[str, Any]:
@@ -379,7 +313,7 @@ def pretrain(
     start_epoch, best, rows = 0, math.inf, []
     if resume:
         start_epoch, best, rows = _restore(run, config, model, optimizer, scheduler, generator)
-    write_text_atomic(run / CONFIG_FILE, config.to_json())
+    write_config(run, PART_RUN, asdict(config))
 
     train_t = torch.from_numpy(train_clouds.points).to(device)
     val_t = None if val_clouds is None else torch.from_numpy(val_clouds.points).to(device)
@@ -403,13 +337,13 @@ def pretrain(
             "rng": generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "best": min(best, score),
-            "metrics": _metrics_text(rows),
+            "metrics": metrics_text(_metrics_columns(), rows),
         }
         if score < best:
             best = score
-            save_checkpoint(run / BEST_CHECKPOINT, payload)
-        save_checkpoint(run / LAST_CHECKPOINT, payload)
-        write_text_atomic(run / METRICS_FILE, _metrics_text(rows))
+            save_checkpoint_file(run / PART_RUN.best, PART_RUN, payload)
+        save_checkpoint_file(run / PART_RUN.last, PART_RUN, payload)
+        write_metrics(run / PART_RUN.metrics, _metrics_columns(), rows)
         results.append(result)
         if on_epoch is not None:
             on_epoch(result)
@@ -420,12 +354,12 @@ _RESUME_IGNORED = ("epochs", "device")
 
 
 def _restore(run, config, model, optimizer, scheduler, generator):
-    data = read_checkpoint(run / LAST_CHECKPOINT)
+    data = load_checkpoint_file(run / PART_RUN.last, PART_RUN)
     saved = PretrainConfig.from_dict(json.loads(data["config"]))
     mine, theirs = asdict(config), asdict(saved)
     differ = [k for k in mine if k not in _RESUME_IGNORED and mine[k] != theirs[k]]
     if differ:
-        raise PartCheckpointError(
+        raise CheckpointError(
             f"{run}: cannot resume with a different configuration ({', '.join(differ)})"
         )
     try:
@@ -435,6 +369,6 @@ def _restore(run, config, model, optimizer, scheduler, generator):
         generator.set_state(data["rng"])
         torch.set_rng_state(data["torch_rng"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise PartCheckpointError(f"{run}: bad checkpoint state: {exc}") from None
-    rows = list(csv.DictReader(io.StringIO(data["metrics"])))
+        raise CheckpointError(f"{run}: bad checkpoint state: {exc}") from None
+    rows = metrics_rows(data["metrics"])
     return int(data["epoch"]) + 1, float(data["best"]), rows

@@ -1,8 +1,8 @@
-"""Point-cloud part geometry for the hierarchical VAE (``partgraph train --geometry pc``).
+"""The hierarchical VAE with point-cloud parts (``partgraph train --geometry pc``).
 
 The box model's part-geometry modules map a part's box (..., 10) to a feature and a
 feature back to a box. Here a part is its cloud, flattened to (..., 3P) so it travels
-through the same batch layout (``TreeBatch.boxes``, ``Level.child_box`` hold clouds):
+through the same batch layout (``TreeBatch.geometry``, ``Level.child_geometry``):
 
 * :class:`CloudPartEncoder`: the pre-trained :class:`~.part_ae.PartEncoder`, frozen;
 * :class:`CloudPartDecoder`: the pre-trained :class:`~.part_ae.PartDecoder` (fine-tuned
@@ -29,35 +29,25 @@ a box-like cloud are its box.
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Box, Part, Shape
-from partgraph.io.semantics import Semantics
-from partgraph.io.structurenet import StructureNetFormatError, geo_dir, read_points_npz
 from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.parts.base import GEOMETRY_KEY
+from partgraph_model.parts.cloud_data import PointCloudDataError
 from partgraph_model.pointcloud.chamfer import squared_chamfer
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, freeze
-
-GEOMETRY_KEY = "geometry"
-"""``ModelConfig.extra`` key naming the part geometry (``pc``); absent for boxes."""
 
 DEFAULT_MATCH_POINTS = 128
 """Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""
 
 BOX_TRIM = 0.01
 """Fraction of a cloud's points allowed outside its box at each end of each axis."""
-
-
-class PointCloudDataError(PartgraphError, ValueError):
-    """A dataset's clouds cannot be used by the point-cloud model; names shape and reason."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,10 +79,6 @@ class PCSettings:
         raw = dict(extra["pc"])
         raw["part_ae"] = PartAEConfig.from_dict(raw["part_ae"]).to_dict()
         return cls(**raw)
-
-
-def is_pointcloud_config(extra: dict[str, Any]) -> bool:
-    return extra.get(GEOMETRY_KEY) == "pc"
 
 
 # ---------------------------------------------------------------------------
@@ -274,61 +260,13 @@ def subsample(flat: Tensor, num_points: int, count: int | None) -> Tensor:
     return clouds[:, index]
 
 
-# ---------------------------------------------------------------------------
-# Data
-
-
-def attach_clouds(arrays: Any, root: str | os.PathLike, category: str, num_points: int) -> Any:
-    """``ShapeArrays`` with ``boxes`` replaced by the flattened npz clouds (N, 3P) float32.
-
-    Raises :class:`PointCloudDataError` when the npz is missing, its rows do not match
-    the hierarchy or its clouds do not have ``num_points`` finite points.
-    """
-    path = geo_dir(root, category) / f"{arrays.name}.npz"
-    try:
-        points = read_points_npz(path)
-    except StructureNetFormatError as exc:
-        raise PointCloudDataError(str(exc)) from None
-    n = len(arrays.labels)
-    if points.ndim != 3 or points.shape[0] != n or points.shape[2] != 3:
-        raise PointCloudDataError(
-            f"shape {arrays.name}: npz parts {points.shape} do not match {n} nodes"
-        )
-    if points.shape[1] != num_points:
-        raise PointCloudDataError(
-            f"shape {arrays.name}: clouds have {points.shape[1]} points, the part autoencoder"
-            f" expects {num_points}"
-        )
-    bad = np.flatnonzero(~np.isfinite(points).all(axis=(1, 2)))
-    if len(bad):
-        raise PointCloudDataError(f"shape {arrays.name}, part {int(bad[0])}: non-finite points")
-    flat = np.ascontiguousarray(points.reshape(n, -1), dtype=np.float32)
-    return dataclasses.replace(arrays, boxes=flat)
-
-
 def with_features(arrays: Any, encoder: CloudPartEncoder) -> Any:
     """``ShapeArrays`` whose cloud rows (N, 3P) get the frozen encoder's features appended,
     (N, 3P + F), so training reads them instead of recomputing them every step."""
-    clouds = arrays.boxes.reshape(len(arrays.boxes), -1, 3)
+    clouds = arrays.geometry.reshape(len(arrays.geometry), -1, 3)
     feats = encoder.features(clouds)
-    rows = np.concatenate([arrays.boxes, feats], axis=1).astype(np.float32)
-    return dataclasses.replace(arrays, boxes=rows)
-
-
-def pointcloud_dataset(
-    dataset: Any,
-    root: str | os.PathLike,
-    category: str,
-    num_points: int,
-    encoder: CloudPartEncoder | None = None,
-):
-    """A ``ShapeDataset`` whose arrays carry clouds instead of boxes (in place; returned);
-    with the model's ``encoder``, also the clouds' cached features."""
-    arrays = [attach_clouds(a, root, category, num_points) for a in dataset.arrays]
-    if encoder is not None:
-        arrays = [with_features(a, encoder) for a in arrays]
-    dataset.arrays = arrays
-    return dataset
+    rows = np.concatenate([arrays.geometry, feats], axis=1).astype(np.float32)
+    return dataclasses.replace(arrays, geometry=rows)
 
 
 # ---------------------------------------------------------------------------
@@ -351,15 +289,15 @@ class PointCloudVAE(StructureNetVAE):
                 f"part autoencoder feature size {ae.feat_size} != model feature size"
                 f" {config.feature}"
             )
-        self.box_encoder = CloudPartEncoder(ae)
-        self.box_decoder = CloudPartDecoder(ae)
+        self.geometry_encoder = CloudPartEncoder(ae)
+        self.geometry_decoder = CloudPartDecoder(ae)
         if self.pc.freeze_decoder:
-            freeze(self.box_decoder)
+            freeze(self.geometry_decoder)
 
     def load_part_autoencoder(self, model: PartAutoencoder) -> None:
         """Copy pre-trained weights into the part encoder and decoder (keeps them frozen)."""
-        self.box_encoder.encoder.load_state_dict(model.encoder.state_dict())
-        self.box_decoder.decoder.load_state_dict(model.decoder.state_dict())
+        self.geometry_encoder.encoder.load_state_dict(model.encoder.state_dict())
+        self.geometry_decoder.decoder.load_state_dict(model.decoder.state_dict())
 
     @property
     def num_points(self) -> int:
@@ -378,8 +316,8 @@ class PointCloudVAE(StructureNetVAE):
                 raise PointCloudDataError(
                     f"shape {shape.name}: clouds {pts.shape[1:]}, expected ({self.num_points}, 3)"
                 )
-            rows = dataclasses.replace(arrays, boxes=pts.reshape(len(parts), -1))
-            out.append(with_features(rows, self.box_encoder))
+            rows = dataclasses.replace(arrays, geometry=pts.reshape(len(parts), -1))
+            out.append(with_features(rows, self.geometry_encoder))
         return out
 
     def _clouds(self, rows: Tensor) -> Tensor:
@@ -421,155 +359,3 @@ class PointCloudVAE(StructureNetVAE):
         box = cloud_boxes(torch.from_numpy(points)[None])[0].numpy()
         box[3:6] = np.maximum(box[3:6], 1e-9)  # a collapsed cloud still gives a valid box
         part.box = Box.from_quat10(box)
-
-
-def write_points_json(shape: Shape) -> str:
-    """StructureNet JSON of a decoded shape with each node's cloud as ``geo`` (P x [x, y,
-    z]), as StructureNet's point-cloud outputs store it; keys otherwise as the dataset's."""
-    import json
-
-    from partgraph.io.structurenet import shape_to_json
-
-    tree = json.loads(shape_to_json(shape))
-    parts = shape.parts()
-
-    def add(node: dict) -> None:
-        pts = parts[node["id"]].points
-        if pts is not None:
-            node["geo"] = np.asarray(pts, dtype=np.float64).round(6).tolist()
-        for child in node.get("children", []):
-            add(child)
-
-    add(tree)
-    return json.dumps(tree, allow_nan=False) + "\n"
-
-
-def write_pointcloud_shape(shape: Shape, out_dir: str | os.PathLike) -> list[Path]:
-    """Write a decoded point-cloud shape: ``<name>.json`` (StructureNet JSON with ``geo``),
-    ``<name>.ply`` (leaf boxes of the clouds) and ``<name>_points.ply`` (every leaf's
-    points, coloured by label). Returns the files written, JSON first."""
-    from partgraph.export import export_shape
-    from partgraph.io.atomic import write_text_atomic
-
-    out_dir = Path(out_dir)
-    written = [write_text_atomic(out_dir / f"{shape.name}.json", write_points_json(shape))]
-    return written + export_shape(shape, out_dir / f"{shape.name}.ply")
-
-
-def make_pointcloud_model(config: ModelConfig, part_ae: PartAutoencoder) -> PointCloudVAE:
-    """A :class:`PointCloudVAE` for ``config`` (a box ``ModelConfig`` plus PC settings
-    already in ``extra``) initialised with a pre-trained part autoencoder."""
-    model = PointCloudVAE(config)
-    model.load_part_autoencoder(part_ae)
-    return model
-
-
-def pc_model_config(
-    semantics: Semantics,
-    part_ae: PartAutoencoder,
-    match_points: int = DEFAULT_MATCH_POINTS,
-    loss_points: int | None = None,
-    freeze_decoder: bool = False,
-    **kwargs: Any,
-) -> ModelConfig:
-    """``ModelConfig`` for a point-cloud model (feature size from the part autoencoder)."""
-    settings = PCSettings(part_ae.config.to_dict(), match_points, loss_points, freeze_decoder)
-    kwargs.setdefault("feature", part_ae.config.feat_size)
-    extra = dict(kwargs.pop("extra", {}))
-    extra.update(settings.to_extra())
-    return ModelConfig.from_semantics(semantics, extra=extra, **kwargs)
-
-
-def part_encoder_path(run: str | os.PathLike) -> Path:
-    """The checkpoint ``--part-encoder RUN`` names (best of a run folder, or a file)."""
-    from partgraph_model.pointcloud.pretrain import checkpoint_path
-
-    return checkpoint_path(run, "best")
-
-
-# ---------------------------------------------------------------------------
-# One-line hooks for the training, checkpoint and sampling code
-
-
-def build_model(config: ModelConfig) -> StructureNetVAE:
-    """The model a config describes: :class:`PointCloudVAE` when ``extra`` says ``pc``,
-    else the box :class:`StructureNetVAE` (weights come from the checkpoint)."""
-    return PointCloudVAE(config) if is_pointcloud_config(config.extra) else StructureNetVAE(config)
-
-
-def prepare_dataset(dataset: Any, root: str | os.PathLike, category: str, model: Any):
-    """Attach the npz clouds (and their cached part features) to a ``ShapeDataset`` when
-    ``model`` is a point-cloud model; a box dataset is returned unchanged."""
-    if not isinstance(model, PointCloudVAE):
-        return dataset
-    return pointcloud_dataset(dataset, root, category, model.num_points, model.box_encoder)
-
-
-def write_decoded_shape(path: str | os.PathLike, shape: Shape) -> Path:
-    """Write a decoded shape's StructureNet JSON at ``path``: with ``geo`` per node when its
-    parts carry clouds (point-cloud model), else the plain box JSON."""
-    from partgraph.io.atomic import write_text_atomic
-    from partgraph.io.structurenet import write_shape_json
-
-    if shape.root.points is None:
-        return write_shape_json(path, shape)
-    return write_text_atomic(path, write_points_json(shape))
-
-
-def pc_model_from_part_run(
-    part_run: str | os.PathLike, semantics: Semantics, **kwargs: Any
-) -> PointCloudVAE:
-    """A new point-cloud VAE whose part encoder (frozen) and decoder come from the
-    ``pretrain-parts`` run (folder or checkpoint) ``part_run``. ``kwargs``: the
-    ``ModelConfig`` sizes and :func:`pc_model_config`'s point-cloud options."""
-    from partgraph_model.pointcloud.pretrain import load_part_autoencoder
-
-    part_ae = load_part_autoencoder(part_run)
-    return make_pointcloud_model(pc_model_config(semantics, part_ae, **kwargs), part_ae)
-
-
-GEOMETRIES = ("box", "pc")
-
-
-def build_train_model(cfg: Any, semantics: Semantics) -> PointCloudVAE:
-    """The new model of a ``partgraph train`` run whose ``cfg.geometry`` is not ``box``
-    (``cfg``: a ``TrainConfig``); ValueError for an unknown geometry or no part encoder."""
-    if cfg.geometry != "pc":
-        raise ValueError(f"unknown geometry {cfg.geometry!r}; expected one of {GEOMETRIES}")
-    if not cfg.part_encoder:
-        raise ValueError("--geometry pc needs --part-encoder RUN (a pretrain-parts run)")
-    return pc_model_from_part_run(
-        cfg.part_encoder,
-        semantics,
-        feature=cfg.feature,
-        hidden=cfg.hidden,
-        latent=cfg.latent,
-        variational=cfg.variational,
-        max_depth=cfg.max_depth,
-        match_points=cfg.pc_match_points,
-        loss_points=cfg.pc_loss_points,
-        freeze_decoder=cfg.freeze_part_decoder,
-    )
-
-
-def with_dataset_points(model: StructureNetVAE, shape: Shape, json_path: str | os.PathLike):
-    """For a point-cloud model, attach to ``shape`` (read from ``json_path``, a dataset's
-    ``<cat>_hier/<id>.json``) the clouds of ``<cat>_geo/<id>.npz``; a box model gets the
-    shape unchanged. PointCloudDataError when the npz is missing or does not fit."""
-    if not is_pointcloud_config(model.config.extra):
-        return shape
-    from partgraph.io.structurenet import attach_points
-
-    json_path = Path(json_path)
-    folder = json_path.parent
-    npz = folder.parent / f"{folder.name.removesuffix('_hier')}_geo" / f"{json_path.stem}.npz"
-    if not folder.name.endswith("_hier") or not npz.is_file():
-        raise PointCloudDataError(
-            f"shape {shape.name}: a point-cloud model needs the part clouds; no {npz}"
-            " (give a hierarchy file inside a dataset's <cat>_hier folder)"
-        )
-    try:
-        attach_points(shape, read_points_npz(npz))
-    except StructureNetFormatError as exc:
-        raise PointCloudDataError(str(exc)) from None
-    return shape

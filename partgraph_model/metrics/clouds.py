@@ -1,9 +1,9 @@
-"""Evaluation of point-cloud models: ``partgraph eval`` on a ``--geometry pc`` run.
+"""Metrics of point-cloud models (``partgraph eval`` on a ``--geometry pc`` run).
 
 The box metrics (:mod:`partgraph_model.metrics`) apply unchanged to everything that is
 structure (matching, E_H, E_R) and to the structure consistency of the boxes of the
-decoded clouds (E_rc, E_gc, on :func:`~.geometry.cloud_boxes`). What changes is the
-geometry:
+decoded clouds (E_rc, E_gc, on
+:func:`~partgraph_model.parts.cloud_model.cloud_boxes`). What changes is the geometry:
 
 * ``E_P``: mean over matched node pairs (every level, root included) of the non-squared
   chamfer between the two nodes' clouds, ``(mean_a min_b |a - b| + mean_b min_a |a - b|)
@@ -17,30 +17,23 @@ geometry:
 from __future__ import annotations
 
 import dataclasses
-import os
-from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from partgraph.hierarchy import Shape
-from partgraph.io.structurenet import (
-    StructureNetFormatError,
-    attach_points,
-    geo_dir,
-    read_points_npz,
+from partgraph_model.metrics.reconstruction import (
+    ReconstructionErrors,
+    reconstruction_errors,
+    top_down_matching,
 )
+from partgraph_model.parts.cloud_data import PointCloudDataError
 from partgraph_model.pointcloud.chamfer import nearest_indices
-from partgraph_model.pointcloud.geometry import PointCloudDataError, is_pointcloud_config
 
 PROTOCOL = (
     "point clouds: E_P = mean non-squared chamfer between matched nodes' clouds;"
     " generation metrics on leaf-cloud samples (leaf picked by its box's area)"
 )
-
-
-def is_pointcloud_model(model) -> bool:
-    return is_pointcloud_config(model.config.extra)
 
 
 def _cloud(shape: Shape, part) -> np.ndarray:
@@ -75,10 +68,8 @@ def cloud_geometry_error(inp: Shape, rec: Shape, matching: dict[int, int]) -> fl
     return float(euclidean_chamfer(np.stack(a), np.stack(b)).mean())
 
 
-def pc_reconstruction_errors(inp: Shape, rec: Shape, matcher=None):
+def cloud_reconstruction_errors(inp: Shape, rec: Shape, matcher=None) -> ReconstructionErrors:
     """The box metrics' :class:`ReconstructionErrors` with E_P measured on the clouds."""
-    from partgraph_model.metrics.reconstruction import reconstruction_errors, top_down_matching
-
     errors = reconstruction_errors(inp, rec, matcher)
     matching = top_down_matching(inp, rec, matcher)
     return dataclasses.replace(errors, e_p=cloud_geometry_error(inp, rec, matching))
@@ -105,44 +96,9 @@ def sample_leaf_clouds(shape: Shape, count: int, seed: int = 0) -> np.ndarray:
     return out
 
 
-def sample_cloud_shapes(
+def sample_leaf_cloud_shapes(
     shapes: list[Shape], count: int = 2048, seed: int = 0, allow_degenerate: bool = False
 ) -> np.ndarray:
     """(N, count, 3) float32 leaf-cloud samples of many shapes (the signature of
-    :func:`partgraph_model.metrics.sampling.sample_shapes`)."""
+    :func:`partgraph_model.metrics.sampling.sample_box_surfaces`)."""
     return np.stack([sample_leaf_clouds(s, count, seed) for s in shapes]).astype(np.float32)
-
-
-def reconstruction_scorer(model) -> Callable:
-    """The per-shape reconstruction scoring for ``model``'s geometry."""
-    from partgraph_model.metrics.reconstruction import reconstruction_errors
-
-    return pc_reconstruction_errors if is_pointcloud_model(model) else reconstruction_errors
-
-
-def shape_sampler(model) -> Callable:
-    """The generation-metric point sampler for ``model``'s geometry."""
-    from partgraph_model.metrics.sampling import sample_shapes
-
-    return sample_cloud_shapes if is_pointcloud_model(model) else sample_shapes
-
-
-def protocol_fields(model) -> dict[str, str]:
-    """``ReconstructionProtocol`` fields that differ for ``model``'s geometry (none for
-    boxes)."""
-    return {"geometry": PROTOCOL} if is_pointcloud_model(model) else {}
-
-
-def attach_model_points(model, shapes: Sequence[Shape], root: str | os.PathLike) -> list[Shape]:
-    """For a point-cloud model, the dataset shapes with their npz clouds attached (needed
-    to encode them); shapes of a box model are returned as they are."""
-    shapes = list(shapes)
-    if not is_pointcloud_model(model):
-        return shapes
-    for shape in shapes:
-        path = geo_dir(root, model.config.category) / f"{shape.name}.npz"
-        try:
-            attach_points(shape, read_points_npz(path))
-        except StructureNetFormatError as exc:
-            raise PointCloudDataError(str(exc)) from None
-    return shapes
