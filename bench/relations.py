@@ -42,12 +42,12 @@ sys.path.insert(0, str(ROOT))
 
 from partgraph.geometry.mesh import clean_mesh  # noqa: E402
 from partgraph.geometry.obb import fit_obb  # noqa: E402
+from partgraph.geometry.rotation import axis_angle_to_matrix  # noqa: E402
 from partgraph.geometry.sampling import sample_surface  # noqa: E402
 from partgraph.hierarchy import EDGE_TYPES, Edge, Shape  # noqa: E402
 from partgraph.io.partnet import read_partnet_shape  # noqa: E402
 from partgraph.relations.detect import RelationConfig, annotate_relations  # noqa: E402
 from partgraph.relations.evaluate import empty_counts, score_shape  # noqa: E402
-from partgraph.relations.symmetry import axis_angle_rotation  # noqa: E402
 
 # ---------------------------------------------------------------------------
 # The released approach
@@ -124,7 +124,7 @@ def released_pair(pc1, tree1, pc2, tree2, scale1, scale2, test_symmetry):
             if params is None:
                 continue
             pivot, axis, angle = params
-            rot = axis_angle_rotation(axis, angle)
+            rot = axis_angle_to_matrix(axis, angle)
             err = _chamfer((pc1 - pivot) @ rot.T + pivot, None, pc2, tree2, s)
             if best is None or err < best[0]:
                 best = (err, tuple(pivot) + tuple(axis) + (angle,))

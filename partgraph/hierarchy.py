@@ -26,6 +26,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from partgraph.geometry.rotation import (
+    matrix_to_quaternion,
+    orthonormal_frame,
+    quaternion_to_matrix,
+    unit_vector,
+)
+
 EDGE_TYPES: tuple[str, ...] = ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
 """Relation types, in the order the model one-hot encodes them."""
 
@@ -42,60 +49,6 @@ class HierarchyError(ValueError):
 
 # ---------------------------------------------------------------------------
 # Boxes
-
-
-def _normalize(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v)
-    if not np.isfinite(n) or n < 1e-12:
-        raise ValueError(f"cannot normalise a zero or non-finite vector {v!r}")
-    return v / n
-
-
-def orthonormal_frame(xdir: np.ndarray, ydir: np.ndarray) -> np.ndarray:
-    """Right-handed rotation (3, 3) with columns x, y, z from two directions.
-
-    ``ydir`` is re-orthogonalised against ``xdir`` (Gram-Schmidt) so slightly
-    non-orthogonal boxes read from files still give a proper rotation.
-    """
-    x = _normalize(np.asarray(xdir, dtype=np.float64))
-    y = np.asarray(ydir, dtype=np.float64)
-    y = _normalize(y - x * np.dot(x, y))
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=1)
-
-
-def rotation_to_quaternion(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (3, 3)."""
-    m = np.asarray(rotation, dtype=np.float64)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    # Shepperd's method: branch on the largest diagonal term for stability.
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
-def quaternion_to_rotation(quaternion: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion (w, x, y, z); normalised first."""
-    w, x, y, z = _normalize(np.asarray(quaternion, dtype=np.float64))
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,7 +82,7 @@ class Box:
         b = np.asarray(box, dtype=np.float64).reshape(-1)
         if b.shape != (10,):
             raise ValueError(f"a quaternion box has 10 floats, got {b.shape[0]}")
-        return cls(b[0:3], b[3:6], quaternion_to_rotation(b[6:10]))
+        return cls(b[0:3], b[3:6], quaternion_to_matrix(unit_vector(b[6:10])))
 
     def to_array12(self) -> np.ndarray:
         """(12,) center, size, xdir, ydir."""
@@ -137,7 +90,7 @@ class Box:
 
     def to_quat10(self) -> np.ndarray:
         """(10,) center, size, quaternion (w, x, y, z) with w >= 0."""
-        return np.concatenate([self.center, self.size, rotation_to_quaternion(self.rotation)])
+        return np.concatenate([self.center, self.size, matrix_to_quaternion(self.rotation)])
 
     def corners(self) -> np.ndarray:
         """(8, 3) corner points; bit i of the corner index picks the sign along axis i."""

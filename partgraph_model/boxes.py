@@ -8,13 +8,13 @@ All functions broadcast over leading dimensions ``...``; units are those of the 
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from partgraph.hierarchy import EDGE_TYPES
+from partgraph_model.ops.rotation import proper_signed_permutations, quaternion_to_matrix
 
 ADJ, ROT_SYM, TRANS_SYM, REF_SYM = (
     EDGE_TYPES.index(t) for t in ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
@@ -59,21 +59,9 @@ def unit_cube_samples(per_side: int = 3) -> CubeSamples:
     return CubeSamples(torch.cat(points).float(), torch.cat(axis))
 
 
-def quaternion_to_rotation(quat: Tensor) -> Tensor:
-    """(..., 4) quaternions (w, x, y, z), normalised first -> (..., 3, 3) rotations."""
-    q = quat / quat.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    w, x, y, z = q.unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1).reshape(*quat.shape[:-1], 3, 3)
-
-
 def box_rotation(boxes: Tensor) -> Tensor:
     """(..., 10) boxes -> (..., 3, 3) rotation, columns = box axes."""
-    return quaternion_to_rotation(boxes[..., 6:10])
+    return quaternion_to_matrix(boxes[..., 6:10])
 
 
 def box_points(boxes: Tensor, cube: CubeSamples) -> Tensor:
@@ -178,19 +166,7 @@ def orientation_loss(a: Tensor, b: Tensor) -> Tensor:
 # Symmetry transforms between two predicted boxes (structure consistency)
 
 
-def _proper_signed_permutations() -> Tensor:
-    mats = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            m = torch.zeros(3, 3)
-            for col, row in enumerate(perm):
-                m[row, col] = signs[col]
-            if torch.det(m) > 0:
-                mats.append(m)
-    return torch.stack(mats)  # (24, 3, 3)
-
-
-_BOX_SYMMETRIES = _proper_signed_permutations()
+_BOX_SYMMETRIES = proper_signed_permutations()  # (24, 3, 3)
 
 
 def sym_transform(a: Tensor, b: Tensor, types: Tensor) -> tuple[Tensor, Tensor]:

@@ -10,20 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
+from partgraph.geometry.rotation import coordinate_rotation
 from partgraph.hierarchy import Box, Edge, Part, Shape
 from partgraph.io.semantics import Semantics, bundled_semantics
 from partgraph.io.structurenet import hier_dir, split_list_path, write_shape_json, write_split_list
 
 
-def _rotation_y(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 def _child_box(rng: np.random.Generator, parent: Box) -> Box:
     local = (rng.random(3) - 0.5) * parent.size * 0.6
     size = parent.size * rng.uniform(0.2, 0.6, 3)
-    rot = parent.rotation @ _rotation_y(rng.uniform(-0.3, 0.3))
+    rot = parent.rotation @ coordinate_rotation(1, rng.uniform(-0.3, 0.3))
     return Box(parent.center + parent.rotation @ local, size, rot)
 
 

@@ -3,16 +3,9 @@
 import numpy as np
 import pytest
 
-from partgraph.hierarchy import (
-    Box,
-    Edge,
-    HierarchyError,
-    Part,
-    PartMesh,
-    Shape,
-    quaternion_to_rotation,
-    rotation_to_quaternion,
-)
+from partgraph.geometry.rotation import matrix_to_quaternion as rotation_to_quaternion
+from partgraph.geometry.rotation import quaternion_to_matrix as quaternion_to_rotation
+from partgraph.hierarchy import Box, Edge, HierarchyError, Part, PartMesh, Shape
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -7,17 +7,18 @@ import numpy as np
 import pytest
 import torch
 
-from partgraph.hierarchy import MAX_CHILDREN, quaternion_to_rotation
+from partgraph.geometry.rotation import quaternion_to_matrix as quaternion_to_rotation
+from partgraph.hierarchy import MAX_CHILDREN
 from partgraph.io.structurenet import geo_dir, write_points_npz
 from partgraph_model.data import ShapeDataset, collate, find_semantics
 from partgraph_model.losses import LossWeights
+from partgraph_model.ops.rotation import matrix_to_quaternion as rotations_to_quaternions
 from partgraph_model.pointcloud.geometry import (
     PointCloudDataError,
     cloud_boxes,
     make_pointcloud_model,
     pc_model_config,
     pointcloud_dataset,
-    rotations_to_quaternions,
     with_features,
     write_pointcloud_shape,
 )

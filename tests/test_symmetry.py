@@ -9,11 +9,11 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from partgraph.geometry.rotation import axis_angle_to_matrix as axis_angle_rotation
 from partgraph.hierarchy import PartMesh
 from partgraph.relations.detect import RelationConfig, detect_sibling_relations
 from partgraph.relations.features import prepare_part
 from partgraph.relations.symmetry import (
-    axis_angle_rotation,
     fit_symmetry,
     reflection_transform,
     rotation_transform,

@@ -51,6 +51,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from partgraph.geometry.rotation import (
+    axis_angle_to_matrix,
+    nearest_rotation,
+    principal_axes,
+    quaternion_to_matrix,
+    right_handed,
+    signed_axes_frame,
+)
 from partgraph.hierarchy import Box
 
 MIN_THICKNESS_RATIO = 1e-3
@@ -112,7 +120,7 @@ def pca_obb(vertices: np.ndarray) -> Box:
     pts = _validated(vertices)
     origin = pts.mean(axis=0)
     x = pts - origin
-    return _canonical_box(origin, _pca_frame(x), x)
+    return _canonical_box(origin, principal_axes(x), x)
 
 
 def box_contains(box: Box, points: np.ndarray, tol: float = 1e-6) -> bool:
@@ -138,33 +146,6 @@ def _validated(vertices: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _pca_frame(x: np.ndarray) -> np.ndarray:
-    """Right-handed principal axes (columns) of centred points, variance descending."""
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    frame = np.zeros((3, 3))
-    frame[:, : len(vt)] = vt.T
-    if len(vt) < 3:  # fewer than 3 points: complete the basis
-        frame = _complete_frame(frame[:, 0], frame[:, 1] if len(vt) > 1 else None)
-    return _right_handed(frame)
-
-
-def _complete_frame(first: np.ndarray, second: np.ndarray | None) -> np.ndarray:
-    a = first / np.linalg.norm(first)
-    if second is None or np.linalg.norm(second - a * (a @ second)) < 1e-12:
-        helper = np.eye(3)[np.argmin(np.abs(a))]
-        second = helper
-    b = second - a * (a @ second)
-    b /= np.linalg.norm(b)
-    return np.stack([a, b, np.cross(a, b)], axis=1)
-
-
-def _right_handed(frame: np.ndarray) -> np.ndarray:
-    if np.linalg.det(frame) < 0:
-        frame = frame.copy()
-        frame[:, 2] = -frame[:, 2]
-    return frame
-
-
 def _hull(x: np.ndarray, scale: float) -> ConvexHull | None:
     """3-D hull of centred points, or None when they are flat or collinear."""
     if len(x) < 4:
@@ -185,7 +166,7 @@ def _hull(x: np.ndarray, scale: float) -> ConvexHull | None:
 def _low_rank_frame(x: np.ndarray, scale: float) -> np.ndarray:
     """Frame for flat or collinear points: exact minimum-area rectangle in the
     plane of a flat part, principal axes for a collinear one."""
-    frame = _pca_frame(x)
+    frame = principal_axes(x)
     plane = x @ frame[:, :2]
     if np.ptp(plane[:, 1]) <= _FLAT_RATIO * scale:
         return frame  # collinear: only the first axis matters
@@ -193,7 +174,7 @@ def _low_rank_frame(x: np.ndarray, scale: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     u = frame[:, 0] * c + frame[:, 1] * s
     v = -frame[:, 0] * s + frame[:, 1] * c
-    return _right_handed(np.stack([u, v, frame[:, 2]], axis=1))
+    return right_handed(np.stack([u, v, frame[:, 2]], axis=1))
 
 
 def _min_area_rectangle_angle(points2d: np.ndarray) -> float:
@@ -216,7 +197,7 @@ def _min_area_rectangle_angle(points2d: np.ndarray) -> float:
 
 def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> Box:
     """Tight box of centred points ``x`` in ``rotation``'s frame, in canonical form."""
-    rotation = _orthonormalize(rotation)
+    rotation = nearest_rotation(rotation)
     local = x @ rotation
     lo, hi = local.min(axis=0), local.max(axis=0)
     size = hi - lo
@@ -228,19 +209,9 @@ def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> B
     rounded = np.round(size / (size.max() * _TIE_RATIO))
     order = np.lexsort((align, -rounded))
     rotation, size = rotation[:, order], size[order]
-    axes = []
-    for k in range(2):
-        axis = rotation[:, k]
-        big = np.argmax(np.round(np.abs(axis), 12))
-        axes.append(axis if axis[big] > 0 else -axis)
-    frame = np.stack([axes[0], axes[1], np.cross(axes[0], axes[1])], axis=1)
+    frame = signed_axes_frame(rotation[:, 0], rotation[:, 1], tie_decimals=12)
     # "+ 0.0" turns negative zeros into zeros, so written files are byte-stable.
     return Box(center + 0.0, size + 0.0, frame + 0.0)
-
-
-def _orthonormalize(rotation: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(rotation)
-    return _right_handed(u @ vt)
 
 
 # ---------------------------------------------------------------------------
@@ -302,7 +273,7 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     # is a box, common for furniture) is optimal, nothing to search.
     if search is full and flush_volumes and flush_volumes[0] <= hull.volume * (1 + 1e-9):
         return starts[0]
-    starts.append(_pca_frame(search.points))
+    starts.append(principal_axes(search.points))
     starts.extend(_grid_candidates(search.points))
     # Coarse descent from every start, fine descent from the best only.
     rotations, volumes = _pattern_search_many(
@@ -406,7 +377,7 @@ def _edge_family_search(
             best_vol = float(vols[k, pick[k]])
             best_rot = frames[k, pick[k]]
         width /= 8
-    return _orthonormalize(best_rot), best_vol
+    return nearest_rotation(best_rot), best_vol
 
 
 def _rotation_grid(count: int) -> np.ndarray:
@@ -423,15 +394,7 @@ def _rotation_grid(count: int) -> np.ndarray:
         ],
         axis=1,
     )
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+    return quaternion_to_matrix(q)
 
 
 _GRID = _rotation_grid(_GRID_SIZE)
@@ -598,27 +561,16 @@ _DIRS = _pattern_directions()
 
 
 def _skew_frames(count: int) -> list[np.ndarray | None]:
-    """The identity plus fixed rotations by 30 degrees about golden-ratio axes."""
+    """The identity plus fixed rotations by 0.5 radians about golden-ratio axes."""
     frames: list[np.ndarray | None] = [None]
     for i in range(1, count):
         axis = np.array([np.cos(2.4 * i), np.sin(2.4 * i), 0.5 - i / count])
         axis /= np.linalg.norm(axis)
-        kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        frames.append(np.eye(3) + np.sin(0.5) * kx + (1 - np.cos(0.5)) * kx @ kx)
+        frames.append(axis_angle_to_matrix(axis, 0.5))
     return frames
 
 
 _SKEW = _skew_frames(2)[1]
-
-
-def _cross_matrices(dirs: np.ndarray) -> np.ndarray:
-    """(D, 3, 3) cross-product matrices of unit directions (D, 3)."""
-    kx = np.zeros((len(dirs), 3, 3))
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -dirs[:, 2], dirs[:, 1], -dirs[:, 0]
-    return kx - kx.transpose(0, 2, 1)
-
-
-_DIR_CROSS = _cross_matrices(_DIRS)
 
 
 def _pattern_search(
@@ -673,18 +625,14 @@ def _pattern_search_many(
         levels[active] += np.where(moved, -1, 1)
         np.maximum(levels, floor, out=levels)
     # Products of many small rotations drift from orthogonality by rounding only.
-    u, _, vt = np.linalg.svd(rotations)
-    return u @ vt, volumes
+    return nearest_rotation(rotations), volumes
 
 
 def _step_table() -> np.ndarray:
     """(20, 26, 3, 3): rotations by _STEP0 / 2**level about each
     pattern direction."""
     steps = _STEP0 / 2.0 ** np.arange(20)
-    kx = _DIR_CROSS
-    sin = np.sin(steps)[:, None, None, None]
-    cos = np.cos(steps)[:, None, None, None]
-    return np.eye(3) + sin * kx + (1 - cos) * (kx @ kx)
+    return axis_angle_to_matrix(_DIRS, steps[:, None])
 
 
 _STEP_TABLE = _step_table()
@@ -699,5 +647,5 @@ def _axis_refit(data: _HullData, rotation: np.ndarray) -> tuple[np.ndarray, floa
         best = int(np.argmin(vols))
         if not vols[best] < volume * (1 - 1e-9):
             break
-        rotation, volume = _right_handed(rotations[best]), float(vols[best])
+        rotation, volume = right_handed(rotations[best]), float(vols[best])
     return rotation, volume

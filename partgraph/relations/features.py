@@ -22,6 +22,7 @@ from partgraph.geometry.distance import bounding_sphere, mesh_bvh
 from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import clean_mesh, triangle_areas, unique_rows
 from partgraph.geometry.obb import fit_obb
+from partgraph.geometry.rotation import principal_frame
 from partgraph.geometry.sampling import sample_surface
 from partgraph.hierarchy import Box, PartMesh
 
@@ -43,19 +44,6 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     outer = np.einsum("fki,fkj->fij", tri, tri) + np.einsum("fi,fj->fij", corner_sum, corner_sum)
     second = np.einsum("f,fij->ij", areas, outer) / (12.0 * total)
     return total, centroid, second - np.outer(centroid, centroid)
-
-
-def principal_frame(covariance: np.ndarray) -> np.ndarray:
-    """Right-handed rotation (3, 3) whose columns are the principal axes, largest
-    variance first; each axis signed so its largest component is positive."""
-    values, vectors = np.linalg.eigh(covariance)
-    frame = vectors[:, np.argsort(values)[::-1]]
-    for i in range(2):
-        col = frame[:, i]
-        if col[np.argmax(np.abs(col))] < 0:
-            frame[:, i] = -col
-    frame[:, 2] = np.cross(frame[:, 0], frame[:, 1])
-    return frame
 
 
 class PartGeometry:

@@ -31,7 +31,6 @@ all points dilutes.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -39,27 +38,19 @@ import numpy as np
 
 from partgraph.geometry.distance import point_surface_distance
 from partgraph.geometry.mesh import unique_rows
+from partgraph.geometry.rotation import (
+    axis_angle_to_matrix,
+    matrix_to_axis_angle,
+    rotation_vector_to_matrix,
+    signed_permutations,
+)
 from partgraph.geometry.sampling import sample_surface
 from partgraph.relations.features import PartGeometry
 
 SYMMETRY_TYPES: tuple[str, ...] = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
 
 
-def _signed_permutations() -> tuple[np.ndarray, np.ndarray]:
-    """The 48 signed permutation matrices D (48, 3, 3) and their axis pairings
-    (48, 3): column i of D has its one non-zero entry in row ``perm[i]``."""
-    mats, perms = [], []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            d = np.zeros((3, 3))
-            for i in range(3):
-                d[perm[i], i] = signs[i]
-            mats.append(d)
-            perms.append(perm)
-    return np.array(mats), np.array(perms)
-
-
-_SIGNED_MATRICES, _SIGNED_PERMS = _signed_permutations()
+_SIGNED_MATRICES, _SIGNED_PERMS = signed_permutations()
 
 
 @dataclass(frozen=True)
@@ -109,47 +100,6 @@ def invert_transform(matrix: np.ndarray, translation: np.ndarray) -> tuple[np.nd
     return matrix.T, -matrix.T @ translation
 
 
-def _small_rotation(omega: np.ndarray) -> np.ndarray:
-    """Rotation (3, 3) by the rotation vector ``omega`` (Rodrigues)."""
-    angle = float(np.linalg.norm(omega))
-    if angle < 1e-15:
-        return np.eye(3)
-    k = omega / angle
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle) * kx + (1 - np.cos(angle)) * kx @ kx
-
-
-def rotation_axis_angle(rotation: np.ndarray) -> tuple[np.ndarray, float]:
-    """Unit axis (3,) and angle in [0, pi] of a rotation matrix (3, 3).
-
-    At angle pi the axis sign is free; it is chosen with its largest component
-    positive so the result is deterministic.
-    """
-    w = np.array(
-        [
-            rotation[2, 1] - rotation[1, 2],
-            rotation[0, 2] - rotation[2, 0],
-            rotation[1, 0] - rotation[0, 1],
-        ]
-    )
-    cos = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
-    sin = np.linalg.norm(w) / 2.0
-    angle = float(np.arctan2(sin, cos))
-    if sin > 1e-6:
-        return w / (2.0 * sin), angle
-    if cos > 0:
-        return np.array([0.0, 0.0, 1.0]), 0.0
-    # Angle ~pi: R + I = 2 u u^T, so the axis is its dominant column.
-    values, vectors = np.linalg.eigh((rotation + np.eye(3)) / 2.0)
-    axis = vectors[:, np.argmax(values)]
-    return (axis if axis[np.argmax(np.abs(axis))] > 0 else -axis), float(np.pi)
-
-
-def axis_angle_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation (3, 3) by ``angle`` radians about the unit ``axis`` (right-hand rule)."""
-    return _small_rotation(np.asarray(axis, dtype=np.float64) * angle)
-
-
 def reflection_transform(point: np.ndarray, normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(M, t) of the mirror through the plane with ``point`` and unit ``normal``."""
     n = np.asarray(normal, dtype=np.float64)
@@ -160,8 +110,9 @@ def reflection_transform(point: np.ndarray, normal: np.ndarray) -> tuple[np.ndar
 def rotation_transform(
     pivot: np.ndarray, axis: np.ndarray, angle: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(M, t) of the rotation by ``angle`` about the line through ``pivot`` along ``axis``."""
-    matrix = axis_angle_rotation(axis, angle)
+    """(M, t) of the rotation by ``angle`` about the line through ``pivot`` along the
+    unit ``axis``."""
+    matrix = axis_angle_to_matrix(axis, angle)
     return matrix, pivot - matrix @ pivot
 
 
@@ -180,7 +131,7 @@ def _project(kind: str, matrix: np.ndarray, translation: np.ndarray):
     if kind == "REF_SYM":
         n = _mirror_normal(matrix)
         return np.eye(3) - 2.0 * np.outer(n, n), np.dot(translation, n) * n
-    axis, _ = rotation_axis_angle(matrix)
+    axis, _ = matrix_to_axis_angle(matrix)
     # A rotation moves nothing along its axis; drop the screw component.
     return matrix, translation - np.dot(translation, axis) * axis
 
@@ -233,7 +184,7 @@ def symmetry_params(
         offset = np.dot(translation, n) / 2.0  # the plane is n . x = offset
         point = mid - (np.dot(n, mid) - offset) * n
         return tuple(point.tolist()) + tuple(n.tolist())
-    axis, angle = rotation_axis_angle(matrix)
+    axis, angle = matrix_to_axis_angle(matrix)
     # Pivot: any solution of (I - R) p = t (least squares is exact for a pure
     # rotation), moved along the axis to the point nearest the centroids' midpoint.
     pivot = np.linalg.lstsq(np.eye(3) - matrix, translation, rcond=None)[0]
@@ -393,7 +344,7 @@ def refine(
             step[3:] = np.linalg.lstsq(rows[:, 3:], -res, rcond=None)[0]
         else:
             step = np.linalg.lstsq(rows, -res, rcond=None)[0]
-        rot = _small_rotation(step[:3])
+        rot = rotation_vector_to_matrix(step[:3])
         matrix = rot @ matrix
         translation = rot @ (translation - centre) + centre + step[3:]
         matrix, translation = _project(kind, matrix, translation)
@@ -486,7 +437,7 @@ def fit_symmetry(
             continue
         if score > 0.05 * threshold:
             matrix, translation = refine(kind, a, b, matrix, translation, settings)
-            if kind == "ROT_SYM" and rotation_axis_angle(matrix)[1] < settings.min_rotation:
+            if kind == "ROT_SYM" and matrix_to_axis_angle(matrix)[1] < settings.min_rotation:
                 continue  # refined into a translation
             score = quick_scores(a, b, [(matrix, translation)], settings.icp_points)[0]
             if score > 3.0 * threshold:

@@ -42,6 +42,7 @@ from partgraph.hierarchy import Box, Part, Shape
 from partgraph.io.semantics import Semantics
 from partgraph.io.structurenet import StructureNetFormatError, geo_dir, read_points_npz
 from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.ops.rotation import matrix_to_quaternion
 from partgraph_model.pointcloud.chamfer import squared_chamfer
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, freeze
 
@@ -165,63 +166,6 @@ class CloudPartDecoder(nn.Module):
 # Boxes of clouds
 
 
-def rotations_to_quaternions(rot: Tensor) -> Tensor:
-    """(..., 3, 3) proper rotations -> (..., 4) unit quaternions (w, x, y, z), w >= 0.
-
-    Shepperd's method, batched: each of the four candidate formulas is evaluated and the
-    one with the largest pivot kept (numerically stable for every rotation).
-    """
-    m = rot
-    t = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    pivots = torch.stack(
-        [1 + t, 1 + 2 * m[..., 0, 0] - t, 1 + 2 * m[..., 1, 1] - t, 1 + 2 * m[..., 2, 2] - t],
-        dim=-1,
-    )
-    best = pivots.argmax(dim=-1, keepdim=True)
-    s = pivots.clamp_min(1e-12).sqrt() * 2  # 4w, 4x, 4y, 4z for the respective branch
-    s0, s1, s2, s3 = s.unbind(-1)
-    q0 = torch.stack(
-        [
-            s0 / 4,
-            (m[..., 2, 1] - m[..., 1, 2]) / s0,
-            (m[..., 0, 2] - m[..., 2, 0]) / s0,
-            (m[..., 1, 0] - m[..., 0, 1]) / s0,
-        ],
-        -1,
-    )
-    q1 = torch.stack(
-        [
-            (m[..., 2, 1] - m[..., 1, 2]) / s1,
-            s1 / 4,
-            (m[..., 0, 1] + m[..., 1, 0]) / s1,
-            (m[..., 0, 2] + m[..., 2, 0]) / s1,
-        ],
-        -1,
-    )
-    q2 = torch.stack(
-        [
-            (m[..., 0, 2] - m[..., 2, 0]) / s2,
-            (m[..., 0, 1] + m[..., 1, 0]) / s2,
-            s2 / 4,
-            (m[..., 1, 2] + m[..., 2, 1]) / s2,
-        ],
-        -1,
-    )
-    q3 = torch.stack(
-        [
-            (m[..., 1, 0] - m[..., 0, 1]) / s3,
-            (m[..., 0, 2] + m[..., 2, 0]) / s3,
-            (m[..., 1, 2] + m[..., 2, 1]) / s3,
-            s3 / 4,
-        ],
-        -1,
-    )
-    cands = torch.stack([q0, q1, q2, q3], dim=-2)  # (..., 4, 4)
-    q = torch.gather(cands, -2, best[..., None].expand(*best.shape, 4)).squeeze(-2)
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return torch.where(q[..., :1] < 0, -q, q)
-
-
 def cloud_boxes(points: Tensor) -> Tensor:
     """Oriented boxes (..., 10) (centre, size, quaternion) of clouds (..., P, 3).
 
@@ -259,7 +203,7 @@ def cloud_boxes(points: Tensor) -> Tensor:
     hi = torch.quantile(local, 1.0 - BOX_TRIM, dim=1)
     size = hi - lo
     center = mean[:, 0] + ((lo + hi) / 2)[:, None, :].matmul(axes.transpose(1, 2))[:, 0]
-    quat = rotations_to_quaternions(axes)
+    quat = matrix_to_quaternion(axes)
     return torch.cat([center, size, quat], dim=-1).reshape(*lead, 10)
 
 

@@ -1,0 +1,1 @@
+"""Tensor operations the model shares, one topic a module (rotations, ...)."""
