@@ -127,15 +127,16 @@ def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
     Not normalised here (callers with raw 4-vectors normalise first, e.g. with
     :func:`unit_vector`): dividing by a norm of 1 +- 1 ulp would move the last bit.
     """
-    w, x, y, z = np.moveaxis(np.asarray(quaternion, dtype=np.float64), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=-2,
-    )
+    q = np.asarray(quaternion, dtype=np.float64)
+    lead = tuple(range(q.ndim - 1))
+    w, x, y, z = q.transpose(q.ndim - 1, *lead)  # (4, ...)
+    entries = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
+    # np.array and transpose, not np.stack and moveaxis: fast for one quaternion.
+    return np.array(entries).transpose(*(i + 1 for i in lead), 0).reshape(*q.shape[:-1], 3, 3)
 
 
 def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
@@ -167,15 +168,12 @@ def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
 def skew(vector: np.ndarray) -> np.ndarray:
     """Cross-product matrices K (..., 3, 3) of vectors (..., 3): ``K u = v × u``."""
     v = np.asarray(vector, dtype=np.float64)
-    zero = np.zeros_like(v[..., 0])
-    return np.stack(
-        [
-            np.stack([zero, -v[..., 2], v[..., 1]], -1),
-            np.stack([v[..., 2], zero, -v[..., 0]], -1),
-            np.stack([-v[..., 1], v[..., 0], zero], -1),
-        ],
-        axis=-2,
-    )
+    lead = tuple(range(v.ndim - 1))
+    x, y, z = v.transpose(v.ndim - 1, *lead)  # (3, ...)
+    zero = np.zeros(v.shape[:-1])
+    entries = [zero, -z, y, z, zero, -x, -y, x, zero]
+    # As in quaternion_to_matrix: np.array and transpose are fast for one vector.
+    return np.array(entries).transpose(*(i + 1 for i in lead), 0).reshape(*v.shape[:-1], 3, 3)
 
 
 def axis_angle_to_matrix(axis: np.ndarray, angle: float | np.ndarray) -> np.ndarray:
@@ -183,7 +181,8 @@ def axis_angle_to_matrix(axis: np.ndarray, angle: float | np.ndarray) -> np.ndar
     Rodrigues' formula R = I + sin(a) K + (1 - cos(a)) K²; ``axis`` (..., 3) and
     ``angle`` (scalar or array) broadcast against the axes' leading dimensions."""
     k = skew(axis)
-    a = np.asarray(angle, dtype=np.float64)[..., None, None]
+    a = np.asarray(angle, dtype=np.float64)
+    a = a[..., None, None] if a.ndim else a[()]  # a scalar broadcasts as it is
     return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
 
 
