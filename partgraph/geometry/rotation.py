@@ -11,8 +11,9 @@ Conventions (shared with the torch counterparts in :mod:`partgraph_model.ops.rot
 * a frame is a rotation matrix whose columns are chosen axes (principal axes, box axes).
 
 Functions take single arrays or batches with leading dimensions ``...`` where stated.
-Each formula is written once and kept exactly as the callers had it: the written
-boxes, relations and fixtures depend on every bit.
+Written boxes, relations and fixtures depend on the last bit of these formulas
+(evaluation order included): change one only with a byte comparison of a dataset
+build and of the generated fixtures before and after.
 """
 
 from __future__ import annotations
