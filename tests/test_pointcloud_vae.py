@@ -7,14 +7,16 @@ import numpy as np
 import pytest
 import torch
 
-from partgraph.hierarchy import MAX_CHILDREN, quaternion_to_rotation
+from partgraph.geometry.rotation import quaternion_to_matrix as quaternion_to_rotation
+from partgraph.hierarchy import MAX_CHILDREN
 from partgraph.io.structurenet import geo_dir, write_points_npz
 from partgraph_model.data import ShapeDataset, collate, find_semantics
 from partgraph_model.losses import LossWeights
 from partgraph_model.model import ModelConfig
+from partgraph_model.ops.rotation import matrix_to_quaternion as rotations_to_quaternions
 from partgraph_model.parts.cloud import cloud_dataset, cloud_model_config, new_cloud_model
 from partgraph_model.parts.cloud_data import PointCloudDataError
-from partgraph_model.parts.cloud_model import cloud_boxes, rotations_to_quaternions, with_features
+from partgraph_model.parts.cloud_model import cloud_boxes, with_features
 from partgraph_model.parts.registry import GEOMETRIES
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder
 from partgraph_model.pointcloud.toy import make_toy_dataset, sample_box_surfaces
