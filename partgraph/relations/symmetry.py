@@ -90,8 +90,9 @@ class FitSettings:
 # Transforms
 
 
-def apply_transform(matrix: np.ndarray, translation: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N, 3) points mapped by ``x -> M x + t``."""
+def apply_transform(points: np.ndarray, matrix: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(N, 3) points mapped by ``x -> M x + t`` (the argument order of the torch
+    :func:`partgraph_model.ops.boxes.apply_transform`)."""
     return points @ matrix.T + translation
 
 
@@ -227,12 +228,12 @@ def fitting_error(
     """
     pts_a = a.dense_samples if dense else a.samples[:points]
     pts_b = b.dense_samples if dense else b.samples[:points]
-    forward = b.surface_distance_to(apply_transform(matrix, translation, pts_a))
+    forward = b.surface_distance_to(apply_transform(pts_a, matrix, translation))
     error = _upper(forward, quantile)
     if error > stop_above:
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
-    backward = a.surface_distance_to(apply_transform(inv_m, inv_t, pts_b))
+    backward = a.surface_distance_to(apply_transform(pts_b, inv_m, inv_t))
     return max(error, _upper(backward, quantile))
 
 
@@ -324,13 +325,13 @@ def refine(
     centre = b.centroid
     matrix, translation = _project(kind, matrix, translation)
     for _ in range(settings.icp_iterations):
-        x = apply_transform(matrix, translation, src_a)
+        x = apply_transform(src_a, matrix, translation)
         _, ia = b.tree.query(x)
         rows_f, res_f = _icp_rows(x, b.samples[ia], b.normals[ia], centre)
         inv_m, inv_t = invert_transform(matrix, translation)
-        _, ib = a.tree.query(apply_transform(inv_m, inv_t, src_b))
+        _, ib = a.tree.query(apply_transform(src_b, inv_m, inv_t))
         # a's nearest planes, carried into b's space, against b's fixed samples.
-        moved = apply_transform(matrix, translation, a.samples[ib])
+        moved = apply_transform(a.samples[ib], matrix, translation)
         rows_b, res_b = _icp_rows(src_b, moved, a.normals[ib] @ matrix.T, centre)
         res_b = -res_b  # residual is (moving plane point - fixed point) . n
         rows = np.vstack([rows_f, rows_b])
@@ -496,7 +497,7 @@ def symmetry_holds(
     matrix, translation = transform_from_params(kind, params)
     pts_a = np.asarray(sample_surface(mesh_a, count=samples, seed=seed))
     pts_b = np.asarray(sample_surface(mesh_b, count=samples, seed=seed + 1))
-    forward = point_surface_distance(apply_transform(matrix, translation, pts_a), mesh_b)
+    forward = point_surface_distance(apply_transform(pts_a, matrix, translation), mesh_b)
     inv_m, inv_t = invert_transform(matrix, translation)
-    backward = point_surface_distance(apply_transform(inv_m, inv_t, pts_b), mesh_a)
+    backward = point_surface_distance(apply_transform(pts_b, inv_m, inv_t), mesh_a)
     return bool(max(forward.max(), backward.max()) <= tolerance)
