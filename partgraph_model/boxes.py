@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from partgraph.hierarchy import EDGE_TYPES
+from partgraph_model.ops.nearest import chamfer, exact_squared_distances
 
 ADJ, ROT_SYM, TRANS_SYM, REF_SYM = (
     EDGE_TYPES.index(t) for t in ("ADJ", "ROT_SYM", "TRANS_SYM", "REF_SYM")
@@ -95,60 +96,14 @@ def box_point_weights(boxes: Tensor, cube: CubeSamples) -> Tensor:
     return w / w.sum(dim=-1, keepdim=True).clamp_min(1e-12)
 
 
-def squared_distances(a: Tensor, b: Tensor) -> Tensor:
-    """(..., P, 3), (..., Q, 3) -> (..., P, Q) squared euclidean distances."""
-    diff = a[..., :, None, :] - b[..., None, :, :]
-    return (diff * diff).sum(-1)
-
-
-def fast_squared_distances(a: Tensor, b: Tensor) -> Tensor:
-    """Like :func:`squared_distances` through |a|^2 + |b|^2 - 2 a.b (one fused batched
-    product, no (..., P, Q, 3) intermediate); clamped at 0. For searches and no-gradient
-    costs: its rounding error is about 1e-7 of the squared norms."""
-    a, b = torch.broadcast_tensors(a[..., :, None, :], b[..., None, :, :])
-    a, b = a[..., :, 0, :], b[..., 0, :, :]
-    lead = a.shape[:-2]
-    a3 = a.reshape(-1, *a.shape[-2:])
-    b3 = b.reshape(-1, *b.shape[-2:])
-    sq = (a3 * a3).sum(-1)[:, :, None] + (b3 * b3).sum(-1)[:, None, :]
-    d = torch.baddbmm(sq, a3, b3.transpose(1, 2), alpha=-2.0).clamp_min_(0.0)
-    return d.reshape(*lead, a.shape[-2], b.shape[-2])
-
-
-def nearest_squared(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
-    """For each point of ``a`` (..., P, 3) the squared distance to the nearest point of ``b``
-    (..., Q, 3) -> values (..., P) and nearest indices (..., P).
-
-    The search runs without gradients; the distance is then recomputed on the chosen pairs,
-    so the gradient equals that of ``min`` over the full matrix without keeping the
-    (..., P, Q) matrix for backward (the memory and time of the box losses).
-    """
-    with torch.no_grad():
-        index = fast_squared_distances(a.detach(), b.detach()).argmin(dim=-1)
-    b_near = torch.gather(b, -2, index[..., None].expand(*index.shape, 3))
-    diff = a - b_near
-    return (diff * diff).sum(-1), index
-
-
-def weighted_chamfer(pa: Tensor, wa: Tensor, pb: Tensor, wb: Tensor) -> Tensor:
-    """Squared chamfer distance between weighted point sets: (..., P, 3), (..., P),
-    (..., Q, 3), (..., Q) -> (...,): sum_i wa_i min_j |a_i - b_j|^2 + the reverse."""
-    if not (pa.requires_grad or pb.requires_grad):
-        d = fast_squared_distances(pa, pb)
-        return (d.min(dim=-1).values * wa).sum(-1) + (d.min(dim=-2).values * wb).sum(-1)
-    da, _ = nearest_squared(pa, pb)
-    db, _ = nearest_squared(pb, pa)
-    return (da * wa).sum(-1) + (db * wb).sum(-1)
-
-
 def box_distance(a: Tensor, b: Tensor, cube: CubeSamples) -> Tensor:
     """Squared chamfer between the surface samples of boxes (..., 10) and (..., 10) -> (...,),
     each sample weighted by its face's area (StructureNet's box loss and matching cost)."""
     a, b = torch.broadcast_tensors(a, b)
-    return weighted_chamfer(
-        box_points(a, cube), box_point_weights(a, cube), box_points(b, cube),
-        box_point_weights(b, cube),
-    )  # fmt: skip
+    # Points before weights, a before b: the order autograd accumulates the gradients in.
+    pa, wa = box_points(a, cube), box_point_weights(a, cube)
+    pb, wb = box_points(b, cube), box_point_weights(b, cube)
+    return chamfer(pa, pb, weights=(wa, wb))
 
 
 def box_distance_matrix(a: Tensor, b: Tensor, cube: CubeSamples, chunk: int = 8192) -> Tensor:
@@ -258,9 +213,9 @@ def relation_params(a: Tensor, b: Tensor, types: Tensor, cube: CubeSamples) -> l
         rot, trans = sym_transform(a64, b64, types)
         pa, pb = box_points(a64, cube64), box_points(b64, cube64)
         mapped = apply_transform(pa, rot, trans)
-        fit = weighted_chamfer(mapped, box_point_weights(a64, cube64), pb,
-                               box_point_weights(b64, cube64)).sqrt()  # fmt: skip
-        gap = squared_distances(pa, pb).flatten(1).min(-1).values.sqrt()
+        weights = (box_point_weights(a64, cube64), box_point_weights(b64, cube64))
+        fit = chamfer(mapped, pb, weights=weights).sqrt()
+        gap = exact_squared_distances(pa, pb).flatten(1).min(-1).values.sqrt()
         out = []
         for e in range(a.shape[0]):
             typ = int(types[e])

@@ -16,10 +16,10 @@ from partgraph_model.boxes import (
     CubeSamples,
     apply_transform,
     box_points,
-    fast_squared_distances,
     sym_transform,
 )
 from partgraph_model.data import Relations
+from partgraph_model.ops.nearest import squared_distances
 
 UNUSED_BOX_WEIGHT = 0.01
 """Weight of the pull of unmatched slots' box sizes to zero (added to the box loss)."""
@@ -113,7 +113,7 @@ def _subtree_chamfer_half(
     """
     samples = pa.shape[1]
     with torch.no_grad():
-        value, nearest = fast_squared_distances(pa.detach(), pb.detach()).min(dim=-1)  # (P, S)
+        value, nearest = squared_distances(pa.detach(), pb.detach()).min(dim=-1)  # (P, S)
         keys, winner = _argmin_by_key(value, relation * num_nodes + node)  # (K, S)
         cols = torch.arange(samples, device=pa.device).expand_as(winner)
         near = nearest[winner, cols]
@@ -157,7 +157,7 @@ def adjacency_loss(boxes: Tensor, rel: Relations, cube: CubeSamples, num_shapes:
     pa, pb = box_points(boxes[i], cube), box_points(boxes[j], cube)
     samples = pa.shape[1]
     with torch.no_grad():
-        flat = fast_squared_distances(pa.detach(), pb.detach()).flatten(1)  # (P, S * S)
+        flat = squared_distances(pa.detach(), pb.detach()).flatten(1)  # (P, S * S)
         value, where = flat.min(dim=-1)
         _, winner = _argmin_by_key(value, r)  # (R,): relations are 0..R-1, all present
         near = where[winner]

@@ -24,12 +24,12 @@ from partgraph_model.boxes import (
     box_point_weights,
     box_points,
     orientation_loss,
-    squared_distances,
     sym_transform,
 )
 from partgraph_model.losses import UNUSED_BOX_WEIGHT
 from partgraph_model.matching import hungarian
 from partgraph_model.model import LOSS_NAMES, StructureNetVAE
+from partgraph_model.ops.nearest import exact_squared_distances, reduce_chamfer
 
 
 def _box(part: Part, like: Tensor) -> Tensor:
@@ -42,9 +42,9 @@ def _exact_box_distance(model: StructureNetVAE, a: Tensor, b: Tensor) -> Tensor:
     """Weighted squared chamfer of two boxes (10,) on the full sample distance matrix."""
     cube = model.cube
     pa, pb = box_points(a, cube), box_points(b, cube)
-    d = squared_distances(pa, pb)
-    wa, wb = box_point_weights(a, cube), box_point_weights(b, cube)
-    return (d.min(dim=1).values * wa).sum() + (d.min(dim=0).values * wb).sum()
+    d = exact_squared_distances(pa, pb)
+    weights = (box_point_weights(a, cube), box_point_weights(b, cube))
+    return reduce_chamfer(d.min(dim=1).values, d.min(dim=0).values, weights=weights)
 
 
 def encode_part(model: StructureNetVAE, part: Part) -> Tensor:
@@ -128,7 +128,7 @@ def _structure_losses(model: StructureNetVAE, shape: Shape, pred: dict, out: dic
             if e.type == "ADJ":
                 la = torch.stack([pred[p.id] for p in a.leaves()])
                 lb = torch.stack([pred[p.id] for p in b.leaves()])
-                d = squared_distances(
+                d = exact_squared_distances(
                     box_points(la, cube).reshape(-1, 3), box_points(lb, cube).reshape(-1, 3)
                 )
                 out["adj"] = out["adj"] + d.min()
@@ -140,8 +140,8 @@ def _structure_losses(model: StructureNetVAE, shape: Shape, pred: dict, out: dic
             pa = box_points(sa, cube).reshape(1, -1, 3)
             pa = apply_transform(pa, rot, trans)[0]
             pb = box_points(sb, cube).reshape(-1, 3)
-            d = squared_distances(pa, pb)
-            out["sym"] = out["sym"] + d.min(dim=1).values.mean() + d.min(dim=0).values.mean()
+            d = exact_squared_distances(pa, pb)
+            out["sym"] = out["sym"] + reduce_chamfer(d.min(dim=1).values, d.min(dim=0).values)
 
 
 def shape_losses(

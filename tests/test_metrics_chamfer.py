@@ -12,9 +12,9 @@ from partgraph_model.metrics.chamfer import (
     block_shape,
     chamfer_matrices,
     chamfer_pair,
-    weighted_chamfer_euclidean,
 )
 from partgraph_model.metrics.sampling import SamplingError, sample_boxes, sample_shape
+from partgraph_model.ops.nearest import chamfer
 
 
 def test_hand_computed_values():
@@ -84,7 +84,8 @@ def test_device_auto_pick():
 def test_weighted_euclidean_chamfer():
     pa = torch.tensor([[0.0, 0, 0], [2.0, 0, 0]])
     pb = torch.tensor([[0.0, 0, 0]])
-    value = weighted_chamfer_euclidean(pa, torch.tensor([0.25, 0.75]), pb, torch.tensor([1.0]))
+    weights = (torch.tensor([0.25, 0.75]), torch.tensor([1.0]))
+    value = chamfer(pa, pb, weights=weights, squared=False, reduction="mean")
     assert float(value) == pytest.approx((0.75 * 2.0 + 0.0) / 2)
 
 

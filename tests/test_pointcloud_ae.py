@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 from partgraph.io.structurenet import geo_dir, split_list_path, write_points_npz
-from partgraph_model.pointcloud.chamfer import pairwise_squared_chamfer, squared_chamfer
+from partgraph_model.ops.nearest import chamfer as squared_chamfer
 from partgraph_model.pointcloud.part_ae import (
     PartAEConfig,
     PartAutoencoder,
@@ -110,7 +110,7 @@ def test_chamfer_matches_brute_force_and_its_gradient():
 def test_pairwise_chamfer_is_the_cost_matrix():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(2, 30, 3)), rng.normal(size=(4, 20, 3))
-    got = pairwise_squared_chamfer(torch.tensor(a), torch.tensor(b)).numpy()
+    got = squared_chamfer(torch.tensor(a)[:, None], torch.tensor(b)[None]).numpy()
     want = [[brute_chamfer(x, y) for y in b] for x in a]
     np.testing.assert_allclose(got, want, rtol=1e-10)
     with pytest.raises(ValueError, match="batch sizes differ"):

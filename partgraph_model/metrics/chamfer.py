@@ -35,9 +35,14 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from partgraph_model.device import resolve_device
+from partgraph_model.ops.nearest import block_minima, exact_squared_distances, reduce_chamfer
 
 DEFAULT_MAX_ELEMENTS = 1 << 25
 """Squared distances held at once by one block (128 MiB in float32)."""
+
+CPU_TILE_ELEMENTS = 1 << 19
+"""Squared distances a CPU makes at once within a block (2 MiB in float32: a tile stays
+in the cores' caches while both minima are taken); a GPU makes the whole block."""
 
 
 @dataclass(frozen=True)
@@ -60,28 +65,10 @@ def _as_clouds(points: np.ndarray | Tensor, what: str) -> Tensor:
     return t
 
 
-def _block_minima(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
-    """Nearest-neighbour squared distances within every pair of a block.
-
-    a (ca, P, 3), b (cb, Q, 3) -> (ca, cb, P) min over b's points, (ca, cb, Q) min over a's.
-    """
-    ca, p, _ = a.shape
-    cb, q, _ = b.shape
-    flat_a = a.reshape(ca * p, 3)
-    flat_b = b.reshape(cb * q, 3)
-    # |a|^2 + |b|^2 - 2 a.b as one GEMM; the expansion can dip below 0 by rounding.
-    d = torch.addmm((flat_b * flat_b).sum(1)[None, :], flat_a, flat_b.T, alpha=-2.0)
-    d += (flat_a * flat_a).sum(1)[:, None]
-    d = d.view(ca, p, cb, q)
-    a_to_b = d.amin(dim=3).clamp_min_(0.0).permute(0, 2, 1)  # (ca, cb, P)
-    b_to_a = d.amin(dim=1).clamp_min_(0.0)  # (ca, cb, Q)
-    return a_to_b, b_to_a
-
-
 def _reduce(a_to_b: Tensor, b_to_a: Tensor) -> tuple[Tensor, Tensor]:
-    squared = a_to_b.mean(-1) + b_to_a.mean(-1)
-    euclidean = (a_to_b.sqrt().mean(-1) + b_to_a.sqrt().mean(-1)) / 2.0
-    return squared, euclidean
+    """Per-point squared minima (..., P), (..., Q) -> (squared, euclidean) chamfer (...,)."""
+    squared = reduce_chamfer(a_to_b, b_to_a)
+    return squared, reduce_chamfer(a_to_b, b_to_a, squared=False, reduction="mean")
 
 
 def block_shape(p: int, q: int, max_elements: int, rows: int, cols: int) -> tuple[int, int]:
@@ -117,6 +104,7 @@ def _gemm_matrices(
     progress: Callable[[int], None] | None,
 ) -> ChamferMatrices:
     n_a, n_b = ta.shape[0], tb.shape[0]
+    tile = min(max_elements, CPU_TILE_ELEMENTS) if ta.device.type == "cpu" else max_elements
     squared = np.zeros((n_a, n_b))
     euclidean = np.zeros((n_a, n_b))
     ca, cb = block_shape(ta.shape[1], tb.shape[1], max_elements, n_a, n_b)
@@ -125,7 +113,7 @@ def _gemm_matrices(
     with torch.no_grad():
         for i in range(0, n_a, ca):
             for j in range(i if symmetric else 0, n_b, cb):
-                sq, eu = _reduce(*_block_minima(ta[i : i + ca], tb[j : j + cb]))
+                sq, eu = _reduce(*block_minima(ta[i : i + ca], tb[j : j + cb], tile))
                 rows, cols = sq.shape
                 squared[i : i + rows, j : j + cols] = sq.double().cpu().numpy()
                 euclidean[i : i + rows, j : j + cols] = eu.double().cpu().numpy()
@@ -152,8 +140,8 @@ def _kdtree_matrices(
             # scipy splits each query's points over ``threads`` native threads.
             d1 = trees_b[j].query(a[i], workers=threads)[0]
             d2 = trees_a[i].query(b[j], workers=threads)[0]
-            squared[i, j] = np.mean(d1 * d1) + np.mean(d2 * d2)
-            euclidean[i, j] = (np.mean(d1) + np.mean(d2)) / 2.0
+            sq, eu = _reduce(torch.from_numpy(d1 * d1), torch.from_numpy(d2 * d2))
+            squared[i, j], euclidean[i, j] = float(sq), float(eu)
         if progress is not None:
             progress(n_b - i if symmetric else n_b)
     return ChamferMatrices(squared, euclidean)
@@ -202,21 +190,6 @@ def chamfer_pair(a: np.ndarray | Tensor, b: np.ndarray | Tensor) -> tuple[float,
     differences (no norm expansion): the reference the matrix code is tested against."""
     ta = torch.as_tensor(a, dtype=torch.float64)
     tb = torch.as_tensor(b, dtype=torch.float64)
-    d = ((ta[:, None, :] - tb[None, :, :]) ** 2).sum(-1)
+    d = exact_squared_distances(ta, tb)
     sq, eu = _reduce(d.amin(1), d.amin(0))
     return float(sq), float(eu)
-
-
-def weighted_chamfer_euclidean(pa: Tensor, wa: Tensor, pb: Tensor, wb: Tensor) -> Tensor:
-    """Non-squared chamfer of weighted point sets, (..., P, 3), (..., P), (..., Q, 3),
-    (..., Q) -> (...,): ``(sum_i wa_i min_j |a_i - b_j| + sum_j wb_j min_i |a_i - b_j|) / 2``
-    with each weight vector summing to 1 (area-weighted box samples). Use float64 for
-    values near 0 (the norm expansion loses ~1e-8 absolute there; float32 ~1e-4)."""
-    # |a|^2 + |b|^2 - 2 a.b: a batched GEMM instead of a (..., P, Q, 3) difference tensor.
-    d = torch.matmul(pa, pb.transpose(-1, -2)).mul_(-2.0)
-    d += (pa * pa).sum(-1)[..., :, None]
-    d += (pb * pb).sum(-1)[..., None, :]
-    d.clamp_min_(0.0)
-    a_to_b = d.amin(-1).sqrt()
-    b_to_a = d.amin(-2).sqrt()
-    return ((a_to_b * wa).sum(-1) + (b_to_a * wb).sum(-1)) / 2.0

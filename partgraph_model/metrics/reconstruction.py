@@ -46,7 +46,7 @@ from partgraph_model.boxes import (
     unit_cube_samples,
 )
 from partgraph_model.matching import hungarian
-from partgraph_model.metrics.chamfer import weighted_chamfer_euclidean
+from partgraph_model.ops.nearest import chamfer
 
 ChildMatcher = Callable[[Sequence[Box], Sequence[Box]], list[tuple[int, int]]]
 """Matches the children of one input parent (boxes, in child order) to the children of
@@ -163,7 +163,7 @@ def geometry_error(
     b = _quat_boxes([_require_box(rec, rec_parts[j]) for j in matching.values()])
     pa, wa = box_points(a, cube), box_point_weights(a, cube)
     pb, wb = box_points(b, cube), box_point_weights(b, cube)
-    return float(weighted_chamfer_euclidean(pa, wa, pb, wb).mean())
+    return float(chamfer(pa, pb, weights=(wa, wb), squared=False, reduction="mean").mean())
 
 
 # ---------------------------------------------------------------------------
@@ -248,7 +248,7 @@ def edge_consistency(
     pa, wa = _box_samples(leaves_a, cube)
     pb, wb = _box_samples(leaves_b, cube)
     mapped = apply_transform(pa[None], rotation, translation)[0]
-    return float(weighted_chamfer_euclidean(mapped, wa, pb, wb))
+    return float(chamfer(mapped, pb, weights=(wa, wb), squared=False, reduction="mean"))
 
 
 def consistency_error(

@@ -42,7 +42,7 @@ from partgraph.hierarchy import Box, Part, Shape
 from partgraph.io.semantics import Semantics
 from partgraph.io.structurenet import StructureNetFormatError, geo_dir, read_points_npz
 from partgraph_model.model import ModelConfig, StructureNetVAE
-from partgraph_model.pointcloud.chamfer import squared_chamfer
+from partgraph_model.ops.nearest import chamfer
 from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, freeze
 
 GEOMETRY_KEY = "geometry"
@@ -393,8 +393,8 @@ class PointCloudVAE(StructureNetVAE):
         lead = pred.shape[:-1]
         a = subsample(pred, self.num_points, self.pc.loss_points)
         b = subsample(self._clouds(gt), self.num_points, self.pc.loss_points)
-        chamfer = squared_chamfer(a, b).reshape(lead)
-        return {"box": chamfer, "orient": chamfer.new_zeros(lead)}
+        cloud_chamfer = chamfer(a, b).reshape(lead)
+        return {"box": cloud_chamfer, "orient": cloud_chamfer.new_zeros(lead)}
 
     def match_cost(self, gt: Tensor, pred: Tensor) -> Tensor:
         """(M, 3P) ground-truth children against (M, n, 3P) slots -> (M, n) chamfer costs."""
@@ -402,8 +402,7 @@ class PointCloudVAE(StructureNetVAE):
         with torch.no_grad():
             a = subsample(self._clouds(gt), self.num_points, self.pc.match_points)  # (M, S, 3)
             b = subsample(pred, self.num_points, self.pc.match_points)  # (M n, S, 3)
-            a = a[:, None].expand(m, n, *a.shape[1:]).reshape(b.shape)
-            return squared_chamfer(a, b).reshape(m, n)
+            return chamfer(a[:, None], b.view(m, n, *b.shape[1:]))
 
     def unused_geometry_loss(self, slot_out: Tensor, used: Tensor) -> Tensor:
         """Unmatched slots: nothing to pull (a cloud has no size to shrink) -> zeros (G,)."""

@@ -30,7 +30,7 @@ from partgraph.io.structurenet import (
     geo_dir,
     read_points_npz,
 )
-from partgraph_model.pointcloud.chamfer import nearest_indices
+from partgraph_model.ops.nearest import chamfer
 from partgraph_model.pointcloud.geometry import PointCloudDataError, is_pointcloud_config
 
 PROTOCOL = (
@@ -52,14 +52,9 @@ def _cloud(shape: Shape, part) -> np.ndarray:
 
 
 def euclidean_chamfer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Non-squared chamfer of cloud pairs (K, P, 3), (K, Q, 3) -> (K,) float64."""
+    """Non-squared chamfer of cloud pairs (..., P, 3), (..., Q, 3) -> (...,) float64."""
     ta, tb = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
-    a_to_b, b_to_a = nearest_indices(ta, tb)
-    near_b = torch.gather(tb, 1, a_to_b[..., None].expand(-1, -1, 3))
-    near_a = torch.gather(ta, 1, b_to_a[..., None].expand(-1, -1, 3))
-    forward = (ta - near_b).norm(dim=-1).mean(-1)
-    backward = (tb - near_a).norm(dim=-1).mean(-1)
-    return ((forward + backward) / 2).numpy()
+    return chamfer(ta, tb, squared=False, reduction="mean").numpy()
 
 
 def cloud_geometry_error(inp: Shape, rec: Shape, matching: dict[int, int]) -> float:

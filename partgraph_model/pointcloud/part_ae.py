@@ -20,7 +20,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from partgraph_model.pointcloud.chamfer import squared_chamfer
+from partgraph_model.ops.nearest import chamfer
 
 NUM_POINTS = 1000
 """Points a part cloud has in StructureNet's data (and what the decoder emits)."""
@@ -191,14 +191,14 @@ def reconstruction_losses(
     """
     w = weights or ReconstructionWeights()
     normalised, center, scale = normalize_clouds(target)
-    chamfer = squared_chamfer(decoded.normalised, normalised)
+    cloud_chamfer = chamfer(decoded.normalised, normalised)
     center_err = (decoded.center - center).square().sum(-1)
     scale_err = (decoded.log_scale - scale.log()).square().sum(-1)
-    total = w.chamfer * chamfer + w.center * center_err + w.scale * scale_err
-    losses = {"total": total, "chamfer": chamfer, "center": center_err, "scale": scale_err}
+    total = w.chamfer * cloud_chamfer + w.center * center_err + w.scale * scale_err
+    losses = {"total": total, "chamfer": cloud_chamfer, "center": center_err, "scale": scale_err}
     if world:
         with torch.no_grad():
-            losses["world_chamfer"] = squared_chamfer(decoded.points.detach(), target)
+            losses["world_chamfer"] = chamfer(decoded.points.detach(), target)
     return losses
 
 
