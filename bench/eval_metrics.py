@@ -7,9 +7,10 @@ each 2048 x 2048 nearest-neighbour distances both ways. This script times, on th
 random box shapes in the same run:
 
 * ``auto``: :func:`partgraph_model.metrics.generation.generation_metrics` as ``partgraph
-  eval`` runs it (on a CPU: exact KD-tree search, each query spread over all cores);
-* ``gemm``: the same with the dense backend (chunked GEMM blocks of many pairs at once,
-  torch; the CUDA path);
+  eval`` runs it;
+* ``gemm``: the same with the dense backend (blocks of pairs, each made in cache-sized
+  tiles of one GEMM, :func:`partgraph_model.ops.nearest.block_minima`);
+* ``kdtree``: the same with exact KD-tree search, each query spread over all cores;
 * ``per-pair``: the straightforward loop, one ``torch.cdist`` and two minima a pair (the
   way most released evaluation scripts compute it);
 * ``KD-tree, 1 thread``: the ``auto`` CPU search without threads (one scipy ``cKDTree``
@@ -20,6 +21,11 @@ extrapolated linearly in pairs to the full size (the cost per pair does not depe
 the number of shapes). ``--full`` runs the ``auto`` path on the full size instead.
 The machine load (1-minute load average) is printed before and after, as the machine
 may be shared.
+
+The GEMM rate is that of the GEMM the ``gemm`` path makes, alone: tiles of
+``(rows, 5) x (5, columns)`` (5-vectors with the norms folded in) into one buffer; the
+``gemm`` path's squared distances a second are reported against it (1.0 would be all of
+the time in the GEMM).
 
     .venv/bin/python bench/eval_metrics.py [--subset 24] [--points 2048] [--threads 2]
 """
@@ -37,7 +43,7 @@ from scipy.spatial import cKDTree
 
 from partgraph.hierarchy import Box
 from partgraph_model.device import resolve_device
-from partgraph_model.metrics.chamfer import chamfer_pair
+from partgraph_model.metrics.chamfer import CPU_TILE_ELEMENTS, chamfer_pair
 from partgraph_model.metrics.generation import (
     GenerationMatrices,
     generation_metrics,
@@ -108,6 +114,22 @@ def kdtree_matrices(gen: np.ndarray, ref: np.ndarray) -> GenerationMatrices:
     return GenerationMatrices(gr_sq, gr_eu, gg_sq, rr_sq)
 
 
+def gemm_rate(points: int, seconds: float = 2.0) -> float:
+    """Outputs a second of the GEMM alone, on tiles shaped as the gemm path makes them."""
+    columns = 4 * points
+    rows = max(1, CPU_TILE_ELEMENTS // columns)
+    g = torch.Generator().manual_seed(0)
+    lhs, rhs = torch.rand(rows, 5, generator=g), torch.rand(columns, 5, generator=g)
+    out = torch.empty(rows, columns)
+    torch.mm(lhs, rhs.T, out=out)
+    count, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(16):
+            torch.mm(lhs, rhs.T, out=out)
+        count += 16
+    return count * rows * columns / (time.perf_counter() - start)
+
+
 def timed(fn):
     start = time.perf_counter()
     out = fn()
@@ -151,7 +173,12 @@ def main() -> None:
     rows = []
     chosen, t_chosen = timed(lambda: generation_metrics(gen, ref, device))
     pairs = num_pairs(ng, nr)
-    rows.append(("auto (KD-tree on CPU)", ng, nr, pairs, t_chosen))
+    rows.append(("auto", ng, nr, pairs, t_chosen))
+    if not args.full:
+        _, t_gemm_main = timed(lambda: generation_metrics(gen, ref, device, backend="gemm"))
+        _, t_tree_main = timed(lambda: generation_metrics(gen, ref, device, backend="kdtree"))
+        rows.append(("gemm", ng, nr, pairs, t_gemm_main))
+        rows.append(("kdtree (all threads)", ng, nr, pairs, t_tree_main))
 
     nb = min(args.baseline_subset, n)
     bg, br = gen[:nb], ref[:nb]
@@ -184,6 +211,12 @@ def main() -> None:
     # One pair in float64 by direct differences, the reference for accuracy.
     exact = chamfer_pair(gen[0], ref[0])
     print(f"pair (0, 0) in float64: squared {exact[0]:.6e}, non-squared {exact[1]:.6e}")
+    if not args.full and device.type == "cpu":
+        rate = gemm_rate(args.points)
+        achieved = pairs * args.points**2 / t_gemm_main
+        print(f"GEMM alone ((rows, 5) x (5, {4 * args.points}) tiles): {rate:.3e} outputs/s"
+              f" ({rate * 10 / 1e9:.1f} GFLOP/s); gemm path: {achieved:.3e} squared"
+              f" distances/s = {achieved / rate:.2f} of the GEMM rate")  # fmt: skip
     estimate = t_chosen / pairs * full_pairs / 60
     print(f"target: full size under 2 min; auto estimate {estimate:.1f} min on this machine")
     print(f"load average after: {os.getloadavg()}")

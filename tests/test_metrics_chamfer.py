@@ -63,6 +63,19 @@ def test_identical_clouds_are_zero_and_distance_is_symmetric():
     np.testing.assert_allclose(m.squared[:, ::-1], m.squared[:, ::-1].T, atol=1e-12)
 
 
+def test_gemm_and_kdtree_backends_agree():
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(5, 70, 3)).astype(np.float32) * 0.5
+    b = rng.normal(size=(4, 90, 3)).astype(np.float32) * 0.5
+    for second in (b, None):
+        # A small budget: blocks of one pair, tiles of 22 rows (not dividing 70).
+        gemm = chamfer_matrices(a, second, backend="gemm", max_elements=2000)
+        tree = chamfer_matrices(a, second, backend="kdtree", threads=1)
+        np.testing.assert_allclose(gemm.squared, tree.squared, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(gemm.euclidean, tree.euclidean, rtol=1e-4, atol=1e-5)
+    assert tree.squared.shape == (5, 5) and gemm.squared.shape == (5, 5)
+
+
 def test_block_shape_respects_memory_budget():
     ca, cb = block_shape(2048, 2048, 1 << 25, 1000, 1000)
     assert ca * cb * 2048 * 2048 <= 1 << 25 and ca * cb >= 1

@@ -12,15 +12,19 @@ Both come out of one pass: a nearest-neighbour minimum of squared distances is a
 square of the non-squared minimum (sqrt is monotone), so each block of squared distances
 is reduced once and both matrices are filled from the same minima.
 
-A block of ``ca x cb`` shape pairs is one matrix product ``(ca P, 3) x (3, cb Q)``
-(``|a|^2 + |b|^2 - 2 a.b``), reduced over both point axes; the block size is chosen so
-that ``ca * cb * P * Q`` stays under ``max_elements`` (the memory the block needs is 4 or
-8 bytes per element). Runs on whatever device the points are moved to (CPU or CUDA).
+A block of ``ca x cb`` shape pairs is reduced over both point axes by
+:func:`partgraph_model.ops.nearest.block_minima`: its squared distances come out of one
+GEMM of 5-vectors (the norms folded in), a tile of at most CPU_TILE_ELEMENTS at a time on
+a CPU (so both minima are taken while it is in cache) and the whole block on a GPU. The
+block size is chosen so that ``ca * cb * P * Q`` stays under ``max_elements``. Runs on
+whatever device the points are moved to (CPU or CUDA).
 
-On a CPU an exact KD-tree search (scipy ``cKDTree``, one tree a cloud, each query's points
-spread over threads) is several times faster than the dense blocks, which are a GPU's strength;
-``backend="auto"`` picks the KD-tree on CPU and the GEMM blocks on CUDA. Both give the
-same distances (the KD-tree in float64).
+On a CPU the exact KD-tree search (scipy ``cKDTree``, one tree a cloud, each query's points
+spread over threads) and the GEMM tiles take about the same time per pair on two cores
+(bench/eval_metrics.py): torch's two reductions of a tile cost about twice its GEMM, and
+its threads stall when the cores are shared, where the KD-tree's do not. So
+``backend="auto"`` keeps the KD-tree on CPU and takes the GEMM blocks on CUDA. Both give
+the same distances (the KD-tree in float64, the GEMM to float32 rounding).
 """
 
 from __future__ import annotations
@@ -40,9 +44,10 @@ from partgraph_model.ops.nearest import block_minima, exact_squared_distances, r
 DEFAULT_MAX_ELEMENTS = 1 << 25
 """Squared distances held at once by one block (128 MiB in float32)."""
 
-CPU_TILE_ELEMENTS = 1 << 19
-"""Squared distances a CPU makes at once within a block (2 MiB in float32: a tile stays
-in the cores' caches while both minima are taken); a GPU makes the whole block."""
+CPU_TILE_ELEMENTS = 1 << 20
+"""Squared distances a CPU makes at once within a block (4 MiB in float32: a tile stays
+in cache while both minima are taken; smaller tiles lose more to per-call overhead than
+they gain); a GPU makes the whole block at once."""
 
 
 @dataclass(frozen=True)
