@@ -13,7 +13,7 @@ random box shapes in the same run:
 * ``kdtree``: the same with exact KD-tree search, each query spread over all cores;
 * ``per-pair``: the straightforward loop, one ``torch.cdist`` and two minima a pair (the
   way most released evaluation scripts compute it);
-* ``KD-tree, 1 thread``: the ``auto`` CPU search without threads (one scipy ``cKDTree``
+* ``KD-tree, 1 thread``: the ``kdtree`` search without threads (one scipy ``cKDTree``
   a cloud, two nearest-neighbour queries a pair).
 
 Each is run on a subset (``--subset`` shapes a side) whose pair count is exact, and

@@ -72,7 +72,7 @@ def _model_errors():
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda...")
 @click.option(
     "--backend", type=click.Choice(["auto", "gemm", "kdtree"]), default="auto",
-    show_default=True, help="Chamfer matrices: KD-tree on CPU, GEMM blocks on CUDA.",
+    show_default=True, help="Chamfer matrices: auto = GEMM blocks; kdtree = exact scipy KD-tree.",
 )  # fmt: skip
 @click.option("--out", type=click.Path(dir_okay=False), default=None,
               help="metrics.json path (default: RUN/metrics.json).")  # fmt: skip

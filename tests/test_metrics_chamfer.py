@@ -63,7 +63,7 @@ def test_identical_clouds_are_zero_and_distance_is_symmetric():
     np.testing.assert_allclose(m.squared[:, ::-1], m.squared[:, ::-1].T, atol=1e-12)
 
 
-def test_gemm_and_kdtree_backends_agree():
+def test_gemm_tiles_within_a_pair_agree_with_kdtree():
     rng = np.random.default_rng(6)
     a = rng.normal(size=(5, 70, 3)).astype(np.float32) * 0.5
     b = rng.normal(size=(4, 90, 3)).astype(np.float32) * 0.5

@@ -19,12 +19,12 @@ a CPU (so both minima are taken while it is in cache) and the whole block on a G
 block size is chosen so that ``ca * cb * P * Q`` stays under ``max_elements``. Runs on
 whatever device the points are moved to (CPU or CUDA).
 
-On a CPU the exact KD-tree search (scipy ``cKDTree``, one tree a cloud, each query's points
-spread over threads) and the GEMM tiles take about the same time per pair on two cores
-(bench/eval_metrics.py): torch's two reductions of a tile cost about twice its GEMM, and
-its threads stall when the cores are shared, where the KD-tree's do not. So
-``backend="auto"`` keeps the KD-tree on CPU and takes the GEMM blocks on CUDA. Both give
-the same distances (the KD-tree in float64, the GEMM to float32 rounding).
+``backend="auto"`` takes the GEMM blocks on CPU too: on two cores they measured 2 to 4
+times faster per pair than the exact KD-tree search (scipy ``cKDTree``, one tree a cloud,
+each query's points spread over threads; bench/eval_metrics.py), which stays selectable.
+The exception: torch's two threads can stall when other work loads the cores, where the
+KD-tree's do not (one such run measured the GEMM 1.5 times slower). Both give the same
+distances (the KD-tree in float64, the GEMM to float32 rounding).
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ def chamfer_matrices(
     ``backend``: ``gemm`` (dense blocks on ``device``; ``dtype`` float32 is accurate to
     ~1e-6 absolute on squared distances of unit-scale clouds, float64 for reference
     values), ``kdtree`` (exact, float64, CPU, ``threads`` workers, default all cores) or
-    ``auto`` (``kdtree`` when the device is a CPU). ``progress`` is called with the
+    ``auto`` (``gemm``; module docstring). ``progress`` is called with the
     number of shape pairs finished after each block or row.
     """
     if backend not in BACKENDS:
@@ -179,7 +179,7 @@ def chamfer_matrices(
     symmetric = b is None
     tb = ta if symmetric else _as_clouds(b, "second set")
     if backend == "auto":
-        backend = "kdtree" if dev.type == "cpu" else "gemm"
+        backend = "gemm"
     if backend == "kdtree":
         na, nb = ta.double().cpu().numpy(), tb.double().cpu().numpy()
         threads = threads or os.cpu_count() or 1
