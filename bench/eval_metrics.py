@@ -42,7 +42,6 @@ import torch
 from scipy.spatial import cKDTree
 
 from partgraph.hierarchy import Box
-from partgraph_model.device import resolve_device
 from partgraph_model.metrics.chamfer import CPU_TILE_ELEMENTS, chamfer_pair
 from partgraph_model.metrics.generation import (
     GenerationMatrices,
@@ -51,6 +50,7 @@ from partgraph_model.metrics.generation import (
     num_pairs,
 )
 from partgraph_model.metrics.sampling import sample_boxes
+from partgraph_model.runs.device import resolve_device
 
 
 def random_box_shapes(count: int, points: int, seed: int) -> np.ndarray:

@@ -2,13 +2,13 @@
 
 Shapes per second of full training steps (losses + backward + Adam step) at batch 32,
 for the level-batched path (``StructureNetVAE.losses``) and the per-shape reference path
-(``partgraph_model.reference``: one shape, one node at a time, as StructureNet's released
+(``partgraph_model.testing.reference``: one shape, one node at a time, as StructureNet's released
 code trains), both in the same run on the same shapes, with the peak memory of each
 (each path runs in its own child process so peak RSS is its own).
 
 Data: ``--source fixtures`` (default) generates procedural fixture chairs and builds a
 StructureNet dataset from them with ``partgraph.dataset.build_dataset``; ``--source
-synthetic`` uses ``partgraph_model.synthetic`` random hierarchies (no mesh processing).
+synthetic`` uses ``partgraph_model.testing.synthetic`` random hierarchies (no mesh processing).
 
 ``--geometry pc`` times the point-cloud model (``partgraph_model.pointcloud``: frozen
 PointNet part encoder, 1000-point part decoder, chamfer losses) against the box model,
@@ -36,7 +36,7 @@ TARGET_SHAPES_PER_S = 30.0
 
 def build_source(kind: str, count: int, tmp: Path) -> tuple[Path, str]:
     """A StructureNet dataset root and a description of it."""
-    from partgraph_model.synthetic import random_shape
+    from partgraph_model.testing.synthetic import random_shape
 
     root = tmp / "dataset"
     if kind == "fixtures":
@@ -83,9 +83,9 @@ def child(args) -> None:
 
     torch.set_num_threads(args.threads)
     from partgraph_model.data import ShapeDataset
-    from partgraph_model.losses import LossWeights
-    from partgraph_model.model import ModelConfig, StructureNetVAE
-    from partgraph_model.reference import reference_losses
+    from partgraph_model.network.losses import LossWeights
+    from partgraph_model.network.model import ModelConfig, StructureNetVAE
+    from partgraph_model.testing.reference import reference_losses
 
     shapes, semantics, _ = load_trainable(Path(args.root), args.batch)
     device = torch.device(args.device)
@@ -144,9 +144,9 @@ def child(args) -> None:
 def pc_model_and_data(args, semantics, data):
     """``--geometry pc``: the point-cloud VAE (part autoencoder of the same feature size,
     random weights: throughput does not depend on them) and the dataset with npz clouds."""
-    from partgraph_model.model import ModelConfig
+    from partgraph_model.network.model import ModelConfig
+    from partgraph_model.network.part_autoencoder import NUM_POINTS, PartAEConfig, PartAutoencoder
     from partgraph_model.parts.cloud import cloud_dataset, cloud_model_config, new_cloud_model
-    from partgraph_model.pointcloud.part_ae import NUM_POINTS, PartAEConfig, PartAutoencoder
 
     part_ae = PartAutoencoder(PartAEConfig(feat_size=args.feature, num_points=NUM_POINTS))
     sizes = ModelConfig.from_semantics(

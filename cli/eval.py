@@ -62,7 +62,7 @@ def eval_command(run, split, generate, dataset, all_shapes, points, seed, batch_
     """Reconstruction errors (E_P, E_H, E_R, E_rc, E_gc) of RUN on a split, and with
     --generate the generation metrics (quality, coverage, MMD-CD, COV, 1-NNA); prints a
     table with the protocol and writes metrics.json."""
-    from partgraph_model.evaluate import EvalSettings, evaluate_run, format_table
+    from partgraph_model.applications.evaluate import EvalSettings, evaluate_run, format_table
 
     settings = EvalSettings(split=split, generate=generate, points=points, seed=seed,
                             batch_size=batch_size, device=device, backend=backend,
@@ -95,11 +95,11 @@ def interpolate_command(run, shape_a, shape_b, steps, out, part, mesh_format, de
     """Decode STEPS codes on the line between SHAPE_A's and SHAPE_B's codes (or, with
     --part, between their part subtrees' features inside SHAPE_A): step_XX.json, box
     meshes and interpolation.png in OUT."""
-    from partgraph_model.checkpoint import load_run_model
+    from partgraph_model.applications.interpolate import interpolate
     from partgraph_model.data import DatasetError, check_shape
-    from partgraph_model.device import resolve_device
-    from partgraph_model.interpolate import interpolate
     from partgraph_model.parts.registry import geometry_of
+    from partgraph_model.runs.checkpoint import load_run_model
+    from partgraph_model.runs.device import resolve_device
 
     model = load_run_model(run, resolve_device(device))
     paths = [Path(shape_a), Path(shape_b)]

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import click
 
-from partgraph_model.pointcloud.part_ae import PartAEConfig
-from partgraph_model.pointcloud.pretrain import PretrainConfig, pretrain
+from partgraph_model.network.part_autoencoder import PartAEConfig
 from partgraph_model.runs.folder import PART_RUN
+from partgraph_model.runs.pretrain_parts import PretrainConfig, pretrain
 
 
 @click.command("pretrain-parts")

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from partgraph.io.structurenet import read_shape_json
-from partgraph_model.losses import LossWeights
+from partgraph_model.network.losses import LossWeights
 from partgraph_model.parts.registry import GEOMETRIES, geometry_of
 
 
@@ -81,8 +81,8 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
                   freeze_part_decoder) -> None:  # fmt: skip
     """Train the hierarchical graph VAE on DATASET: part boxes, or part point clouds with
     --geometry pc --part-encoder RUN (a pretrain-parts run)."""
-    from partgraph_model.model import ModelConfig
-    from partgraph_model.train import TrainConfig, train
+    from partgraph_model.network.model import ModelConfig
+    from partgraph_model.runs.train import TrainConfig, train
 
     _threads(threads)
     options = {
@@ -129,9 +129,9 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
 @click.option("--device", default="auto", show_default=True)
 def sample_command(run, count, out, seed, mesh_format, device) -> None:
     """Sample COUNT shapes from the trained RUN (folder or checkpoint file)."""
-    from partgraph_model.checkpoint import load_run_model
-    from partgraph_model.device import resolve_device
-    from partgraph_model.sample import generate_shapes, write_shapes
+    from partgraph_model.applications.sample import generate_shapes, write_shapes
+    from partgraph_model.runs.checkpoint import load_run_model
+    from partgraph_model.runs.device import resolve_device
 
     model = load_run_model(run, resolve_device(device))
     shapes = generate_shapes(model, count, seed)
@@ -153,9 +153,9 @@ def reconstruct_command(run, shape_json, out, mesh_format, device) -> None:
     """Encode SHAPE_JSON with RUN and decode it: writes <name>_recon.json, its box mesh and
     <name>_recon.png (input beside reconstruction)."""
     from partgraph.export import render_preview
-    from partgraph_model.checkpoint import load_run_model
-    from partgraph_model.device import resolve_device
-    from partgraph_model.sample import reconstruct_shapes, write_shapes
+    from partgraph_model.applications.sample import reconstruct_shapes, write_shapes
+    from partgraph_model.runs.checkpoint import load_run_model
+    from partgraph_model.runs.device import resolve_device
 
     model = load_run_model(run, resolve_device(device))
     shape = read_shape_json(shape_json, category=model.config.category)

@@ -12,17 +12,17 @@ from metrics_toy_shapes import random_chairs, toy_chair
 
 from partgraph.io.semantics import bundled_semantics
 from partgraph.io.structurenet import shape_to_json
-from partgraph_model.data import ShapeDataset
-from partgraph_model.interpolate import (
+from partgraph_model.applications.interpolate import (
     InterpolationError,
     encode_with_feature,
     find_part,
     interpolate,
     interpolate_codes,
 )
-from partgraph_model.losses import LossWeights
-from partgraph_model.model import ModelConfig, StructureNetVAE
-from partgraph_model.sample import reconstruct_shapes
+from partgraph_model.applications.sample import reconstruct_shapes
+from partgraph_model.data import ShapeDataset
+from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from partgraph.hierarchy import Box, Part, Shape
-from partgraph_model.device import resolve_device
 from partgraph_model.metrics.chamfer import (
     block_shape,
     chamfer_matrices,
@@ -15,6 +14,7 @@ from partgraph_model.metrics.chamfer import (
 )
 from partgraph_model.metrics.sampling import SamplingError, sample_box_surface, sample_boxes
 from partgraph_model.ops.nearest import chamfer
+from partgraph_model.runs.device import resolve_device
 
 
 def test_hand_computed_values():

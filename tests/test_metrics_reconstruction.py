@@ -144,9 +144,9 @@ def test_geometry_errors_grow_with_noise():
 def test_default_matcher_is_the_training_matching():
     import torch
 
-    from partgraph_model.boxes import unit_cube_samples
-    from partgraph_model.matching import match_children
     from partgraph_model.metrics.reconstruction import hungarian_box_matcher
+    from partgraph_model.network.matching import match_children
+    from partgraph_model.ops.boxes import unit_cube_samples
 
     rng = np.random.default_rng(7)
     inputs = [aabb(rng.uniform(-0.5, 0.5, 3), rng.uniform(0.05, 0.4, 3)) for _ in range(4)]

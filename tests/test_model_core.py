@@ -8,7 +8,11 @@ import torch
 
 from partgraph.hierarchy import EDGE_TYPES, MAX_CHILDREN, Box
 from partgraph.io.semantics import bundled_semantics
-from partgraph_model.boxes import (
+from partgraph_model.data import ShapeDataset
+from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.matching import assign_rows, match_children
+from partgraph_model.network.model import LOSS_NAMES, ModelConfig, StructureNetVAE
+from partgraph_model.ops.boxes import (
     box_distance,
     box_point_weights,
     box_points,
@@ -17,12 +21,8 @@ from partgraph_model.boxes import (
     sym_transform,
     unit_cube_samples,
 )
-from partgraph_model.data import ShapeDataset
-from partgraph_model.losses import LossWeights
-from partgraph_model.matching import assign_rows, match_children
-from partgraph_model.model import LOSS_NAMES, ModelConfig, StructureNetVAE
-from partgraph_model.reference import reference_losses
-from partgraph_model.synthetic import random_shape
+from partgraph_model.testing.reference import reference_losses
+from partgraph_model.testing.synthetic import random_shape
 
 SEM = bundled_semantics("Chair")
 

@@ -21,14 +21,14 @@ from partgraph.io.structurenet import (
     write_shape_json,
     write_split_list,
 )
-from partgraph_model.checkpoint import CheckpointError, load_model, save_checkpoint
+from partgraph_model.applications.sample import generate_shapes, reconstruct_shapes, write_shapes
 from partgraph_model.data import DatasetError, ShapeDataset, find_semantics, load_shapes
-from partgraph_model.losses import LossWeights
-from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
 from partgraph_model.parts.registry import GEOMETRIES
-from partgraph_model.sample import generate_shapes, reconstruct_shapes, write_shapes
-from partgraph_model.synthetic import random_shape, write_random_dataset
-from partgraph_model.train import TrainConfig, read_epoch_metrics, train
+from partgraph_model.runs.checkpoint import CheckpointError, load_model, save_checkpoint
+from partgraph_model.runs.train import TrainConfig, read_epoch_metrics, train
+from partgraph_model.testing.synthetic import random_shape, write_random_dataset
 
 SEM = bundled_semantics("Chair")
 
@@ -332,7 +332,7 @@ def test_train_cli_options_reach_the_saved_config(dataset, tmp_path):
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA error")
 def test_asking_for_cuda_without_it_is_a_clear_error():
-    from partgraph_model.device import DeviceError, resolve_device
+    from partgraph_model.runs.device import DeviceError, resolve_device
 
     assert resolve_device("auto").type == "cpu"
     with pytest.raises(DeviceError, match="CUDA is not available"):

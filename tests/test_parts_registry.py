@@ -10,11 +10,11 @@ import torch
 
 from partgraph.errors import PartgraphError
 from partgraph.io.semantics import bundled_semantics
-from partgraph_model.checkpoint import load_model, save_checkpoint
-from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
 from partgraph_model.parts.base import GeometryError
 from partgraph_model.parts.registry import GEOMETRIES, geometry_named, geometry_of
-from partgraph_model.train import TrainConfig
+from partgraph_model.runs.checkpoint import load_model, save_checkpoint
+from partgraph_model.runs.train import TrainConfig
 
 SEM = bundled_semantics("Chair")
 

@@ -10,23 +10,23 @@ from click.testing import CliRunner
 
 from cli.main import cli
 from partgraph.io.structurenet import geo_dir, split_list_path, write_points_npz
-from partgraph_model.ops.nearest import chamfer as squared_chamfer
-from partgraph_model.parts.cloud_data import PointCloudDataError
-from partgraph_model.pointcloud.part_ae import (
+from partgraph_model.network.part_autoencoder import (
     PartAEConfig,
     PartAutoencoder,
     freeze,
     normalize_clouds,
     reconstruction_losses,
 )
-from partgraph_model.pointcloud.pretrain import (
+from partgraph_model.ops.nearest import chamfer as squared_chamfer
+from partgraph_model.parts.cloud_data import PointCloudDataError
+from partgraph_model.runs.folder import PART_RUN, CheckpointError, load_checkpoint_file
+from partgraph_model.runs.pretrain_parts import (
     PretrainConfig,
     collect_part_clouds,
     load_part_autoencoder,
     pretrain,
 )
-from partgraph_model.pointcloud.toy import make_toy_dataset
-from partgraph_model.runs.folder import PART_RUN, CheckpointError, load_checkpoint_file
+from partgraph_model.testing.toy_clouds import make_toy_dataset
 
 POINTS = 256  # fewer than the real 1000 so training tests stay fast
 TINY = PartAEConfig(

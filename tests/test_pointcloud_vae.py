@@ -10,17 +10,17 @@ import torch
 from partgraph.geometry.rotation import quaternion_to_matrix as quaternion_to_rotation
 from partgraph.hierarchy import MAX_CHILDREN
 from partgraph.io.structurenet import geo_dir, write_points_npz
+from partgraph_model.applications.sample import write_shapes
 from partgraph_model.data import ShapeDataset, collate, find_semantics
-from partgraph_model.losses import LossWeights
-from partgraph_model.model import ModelConfig
+from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.model import ModelConfig
+from partgraph_model.network.part_autoencoder import PartAEConfig, PartAutoencoder
 from partgraph_model.ops.rotation import matrix_to_quaternion as rotations_to_quaternions
 from partgraph_model.parts.cloud import cloud_dataset, cloud_model_config, new_cloud_model
 from partgraph_model.parts.cloud_data import PointCloudDataError
 from partgraph_model.parts.cloud_model import cloud_boxes, with_features
 from partgraph_model.parts.registry import GEOMETRIES
-from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder
-from partgraph_model.pointcloud.toy import make_toy_dataset, sample_box_surfaces
-from partgraph_model.sample import write_shapes
+from partgraph_model.testing.toy_clouds import make_toy_dataset, sample_box_surfaces
 
 POINTS = 128
 
@@ -304,13 +304,13 @@ def test_cli_pretrain_train_pc_sample_interpolate(toy, tmp_path):
 
 
 def test_pc_training_resumes_exactly(toy, tmp_path):
-    from partgraph_model.checkpoint import load_checkpoint
-    from partgraph_model.pointcloud.pretrain import (
+    from partgraph_model.runs.checkpoint import load_checkpoint
+    from partgraph_model.runs.pretrain_parts import (
         PretrainConfig,
         load_part_autoencoder,
         pretrain,
     )
-    from partgraph_model.train import TrainConfig, train
+    from partgraph_model.runs.train import TrainConfig, train
 
     root = toy[0]
     ae = PartAEConfig(

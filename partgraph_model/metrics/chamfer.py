@@ -38,8 +38,8 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from partgraph_model.device import resolve_device
 from partgraph_model.ops.nearest import block_minima, exact_squared_distances, reduce_chamfer
+from partgraph_model.runs.device import resolve_device
 
 DEFAULT_MAX_ELEMENTS = 1 << 25
 """Squared distances held at once by one block (128 MiB in float32)."""

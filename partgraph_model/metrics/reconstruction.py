@@ -4,7 +4,7 @@ reconstruction, both partgraph :class:`~partgraph.hierarchy.Shape` trees with bo
 The two trees are first put in correspondence top-down (:func:`top_down_matching`): the
 roots match, then the children of every matched pair of parents are matched by a
 :data:`ChildMatcher`, by default the training matching (Hungarian assignment on the box
-distance of :mod:`partgraph_model.boxes`). Then, per shape:
+distance of :mod:`partgraph_model.ops.boxes`). Then, per shape:
 
 * ``E_P`` geometry error: mean over matched node pairs (every level, root included) of
   the non-squared chamfer between their area-weighted box surface samples,
@@ -19,7 +19,7 @@ distance of :mod:`partgraph_model.boxes`). Then, per shape:
 * ``E_rc`` / ``E_gc`` structure consistency of the reconstructed geometry against the
   reconstructed edges / the input edges (carried over through the matching, edges whose
   endpoints are unmatched skipped), mean over the edges: for a symmetry, the transform
-  computed from the two reconstructed boxes (:func:`partgraph_model.boxes.sym_transform`)
+  computed from the two reconstructed boxes (:func:`partgraph_model.ops.boxes.sym_transform`)
   maps the leaf boxes of one subtree and the non-squared chamfer to the other subtree's
   leaf boxes is the error; for adjacency, the exact smallest distance between a leaf box
   of one subtree and a leaf box of the other (solid boxes, FCL; 0 when they touch or
@@ -37,7 +37,8 @@ import torch
 
 from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, Box, Part, Shape
-from partgraph_model.boxes import (
+from partgraph_model.network.matching import hungarian
+from partgraph_model.ops.boxes import (
     CubeSamples,
     apply_transform,
     box_distance,
@@ -46,7 +47,6 @@ from partgraph_model.boxes import (
     sym_transform,
     unit_cube_samples,
 )
-from partgraph_model.matching import hungarian
 from partgraph_model.ops.nearest import chamfer
 
 ChildMatcher = Callable[[Sequence[Box], Sequence[Box]], list[tuple[int, int]]]
@@ -71,7 +71,7 @@ def _quat_boxes(boxes: Sequence[Box], dtype=torch.float64) -> torch.Tensor:
 
 def hungarian_box_matcher(cube: CubeSamples | None = None) -> ChildMatcher:
     """The training matching: minimum total box distance (squared, area-weighted chamfer of
-    the unit-cube samples, :func:`partgraph_model.boxes.box_distance`) by Hungarian
+    the unit-cube samples, :func:`partgraph_model.ops.boxes.box_distance`) by Hungarian
     assignment; with unequal counts the surplus children stay unmatched."""
     cube64 = (cube or unit_cube_samples()).to("cpu", torch.float64)
 

@@ -19,8 +19,8 @@ from partgraph.io.semantics import Semantics
 if TYPE_CHECKING:  # annotations only: importing these here would be circular
     from partgraph_model.data import ShapeDataset
     from partgraph_model.metrics.reconstruction import ReconstructionErrors
-    from partgraph_model.model import ModelConfig, StructureNetVAE
-    from partgraph_model.train import TrainConfig
+    from partgraph_model.network.model import ModelConfig, StructureNetVAE
+    from partgraph_model.runs.train import TrainConfig
 
 GEOMETRY_KEY = "geometry"
 """``ModelConfig.extra`` key naming the part geometry; absent for boxes."""

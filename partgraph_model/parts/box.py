@@ -1,6 +1,6 @@
 """``box``: every part is an oriented box, 10 numbers (centre, size, unit quaternion).
 
-The model is :class:`~partgraph_model.model.StructureNetVAE` itself; the dataset's
+The model is :class:`~partgraph_model.network.model.StructureNetVAE` itself; the dataset's
 hierarchy files already hold the boxes, decoded shapes are written as plain StructureNet
 JSON, and the metrics compare boxes (E_P as box chamfer, generation metrics on points of
 the leaf boxes' surfaces).
@@ -20,7 +20,7 @@ from partgraph.io.semantics import Semantics
 from partgraph.io.structurenet import write_shape_json
 from partgraph_model.metrics.reconstruction import ReconstructionErrors, reconstruction_errors
 from partgraph_model.metrics.sampling import sample_box_surfaces
-from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
 from partgraph_model.parts.base import GeometryError, PartGeometry
 
 

@@ -25,7 +25,8 @@ from partgraph.io.structurenet import hier_dir
 from partgraph_model.data import ShapeDataset
 from partgraph_model.metrics import clouds as cloud_metrics
 from partgraph_model.metrics.reconstruction import ReconstructionErrors
-from partgraph_model.model import ModelConfig
+from partgraph_model.network.model import ModelConfig
+from partgraph_model.network.part_autoencoder import PartAutoencoder
 from partgraph_model.parts.base import GeometryError, PartGeometry
 from partgraph_model.parts.cloud_data import attach_part_clouds, write_cloud_shape_json
 from partgraph_model.parts.cloud_model import (
@@ -34,7 +35,6 @@ from partgraph_model.parts.cloud_model import (
     PointCloudVAE,
     with_features,
 )
-from partgraph_model.pointcloud.part_ae import PartAutoencoder
 
 
 def cloud_model_config(base: ModelConfig, part_ae: PartAutoencoder, **settings: Any) -> ModelConfig:
@@ -89,7 +89,7 @@ class CloudGeometry(PartGeometry):
         return {"part_encoder": str(options["part_encoder"]), **defaults, **options}
 
     def new_model(self, cfg, semantics: Semantics) -> PointCloudVAE:
-        from partgraph_model.pointcloud.pretrain import load_part_autoencoder
+        from partgraph_model.runs.pretrain_parts import load_part_autoencoder
 
         options = self.check_options(cfg.geometry_options)
         part_ae = load_part_autoencoder(options.pop("part_encoder"))

@@ -4,10 +4,11 @@ The box model's part-geometry modules map a part's box (..., 10) to a feature an
 feature back to a box. Here a part is its cloud, flattened to (..., 3P) so it travels
 through the same batch layout (``TreeBatch.geometry``, ``Level.child_geometry``):
 
-* :class:`CloudPartEncoder`: the pre-trained :class:`~.part_ae.PartEncoder`, frozen;
-* :class:`CloudPartDecoder`: the pre-trained :class:`~.part_ae.PartDecoder` (fine-tuned
-  by default), feature -> world-space cloud;
-* :class:`PointCloudVAE`: :class:`~partgraph_model.model.StructureNetVAE` with those
+* :class:`CloudPartEncoder`: the pre-trained part encoder
+  (:mod:`partgraph_model.network.part_autoencoder`), frozen;
+* :class:`CloudPartDecoder`: the pre-trained part decoder (fine-tuned by default), feature
+  -> world-space cloud;
+* :class:`PointCloudVAE`: :class:`~partgraph_model.network.model.StructureNetVAE` with those
   modules and the point-cloud versions of its geometry hooks: the geometry loss and the
   matching cost are the squared chamfer distance between part clouds; structure
   consistency runs on the oriented boxes of the decoded clouds (:func:`cloud_boxes`);
@@ -37,12 +38,12 @@ import torch
 from torch import Tensor, nn
 
 from partgraph.hierarchy import Box, Part, Shape
-from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.part_autoencoder import PartAEConfig, PartAutoencoder, freeze
 from partgraph_model.ops.nearest import chamfer
 from partgraph_model.ops.rotation import matrix_to_quaternion
 from partgraph_model.parts.base import GEOMETRY_KEY
 from partgraph_model.parts.cloud_data import PointCloudDataError
-from partgraph_model.pointcloud.part_ae import PartAEConfig, PartAutoencoder, freeze
 
 DEFAULT_MATCH_POINTS = 128
 """Points per cloud in the matching cost (a fixed stride subset; see ``PCSettings``)."""

@@ -9,7 +9,7 @@ from partgraph_model.parts.box import BoxGeometry
 from partgraph_model.parts.cloud import CloudGeometry
 
 if TYPE_CHECKING:
-    from partgraph_model.model import ModelConfig, StructureNetVAE
+    from partgraph_model.network.model import ModelConfig, StructureNetVAE
 
 GEOMETRIES: dict[str, PartGeometry] = {kind.name: kind for kind in (BoxGeometry(), CloudGeometry())}
 """Every registered kind by name, in ``--geometry`` order."""

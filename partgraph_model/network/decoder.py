@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from partgraph_model.encoder import NUM_EDGE_TYPES, EdgeMessage, mean_incoming
+from partgraph_model.network.encoder import NUM_EDGE_TYPES, EdgeMessage, mean_incoming
 
 QUAT_IDENTITY = (1.0, 0.0, 0.0, 0.0)
 

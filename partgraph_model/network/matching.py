@@ -1,7 +1,7 @@
 """Hungarian matching of predicted child slots to ground-truth children (scipy).
 
 The cost of pairing a ground-truth child with a predicted slot is the box distance
-(:func:`partgraph_model.boxes.box_distance`). Matching runs top-down: a ground-truth
+(:func:`partgraph_model.ops.boxes.box_distance`). Matching runs top-down: a ground-truth
 child's subtree is decoded from the feature of the slot it was matched to.
 """
 
@@ -12,7 +12,7 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
-from partgraph_model.boxes import CubeSamples, box_distance_matrix
+from partgraph_model.ops.boxes import CubeSamples, box_distance_matrix
 
 
 def hungarian(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

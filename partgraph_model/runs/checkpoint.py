@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from partgraph_model.model import ModelConfig, StructureNetVAE
+from partgraph_model.network.model import ModelConfig, StructureNetVAE
 from partgraph_model.parts.registry import geometry_of
 from partgraph_model.runs.folder import (
     VAE_RUN,

@@ -3,7 +3,7 @@
 :class:`StructureNetVAE` encodes part trees bottom-up and decodes them top-down. Training
 (:meth:`StructureNetVAE.losses`) is *batched across shapes*: the child graphs at one depth
 of every shape in a :class:`~partgraph_model.data.TreeBatch` go through each layer, the
-matching and the losses together. :mod:`partgraph_model.reference` computes the same
+matching and the losses together. :mod:`partgraph_model.testing.reference` computes the same
 losses one shape and one node at a time; the two agree to float tolerance.
 
 Public API (used by eval and interpolation):
@@ -32,18 +32,15 @@ from torch import Tensor, nn
 
 from partgraph.hierarchy import EDGE_TYPES, MAX_CHILDREN, Box, Edge, Part, Shape
 from partgraph.io.semantics import Semantics
-from partgraph_model.boxes import (
-    CubeSamples,
-    box_distance,
-    box_distance_matrix,
-    orientation_loss,
-    relation_params,
-    unit_cube_samples,
-)
 from partgraph_model.data import ShapeArrays, TreeBatch, collate, shape_arrays
-from partgraph_model.decoder import BoxDecoder, ChildGraphDecoder, LatentDecoder, LeafClassifier
-from partgraph_model.encoder import BoxEncoder, ChildGraphEncoder, LatentEncoder
-from partgraph_model.losses import (
+from partgraph_model.network.decoder import (
+    BoxDecoder,
+    ChildGraphDecoder,
+    LatentDecoder,
+    LeafClassifier,
+)
+from partgraph_model.network.encoder import BoxEncoder, ChildGraphEncoder, LatentEncoder
+from partgraph_model.network.losses import (
     LossWeights,
     adjacency_loss,
     edge_loss,
@@ -54,7 +51,15 @@ from partgraph_model.losses import (
     symmetry_loss,
     unused_box_loss,
 )
-from partgraph_model.matching import assign_rows
+from partgraph_model.network.matching import assign_rows
+from partgraph_model.ops.boxes import (
+    CubeSamples,
+    box_distance,
+    box_distance_matrix,
+    orientation_loss,
+    relation_params,
+    unit_cube_samples,
+)
 
 FeatureHook = Callable[[Tensor, Tensor], Tensor]
 """``(features (K, F), batch node indices (K,)) -> (K, F)``: see ``encode_batch``."""

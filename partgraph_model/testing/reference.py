@@ -18,7 +18,10 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from partgraph.hierarchy import EDGE_TYPES, Part, Shape
-from partgraph_model.boxes import (
+from partgraph_model.network.losses import UNUSED_BOX_WEIGHT
+from partgraph_model.network.matching import hungarian
+from partgraph_model.network.model import LOSS_NAMES, StructureNetVAE
+from partgraph_model.ops.boxes import (
     apply_transform,
     box_distance,
     box_point_weights,
@@ -26,9 +29,6 @@ from partgraph_model.boxes import (
     orientation_loss,
     sym_transform,
 )
-from partgraph_model.losses import UNUSED_BOX_WEIGHT
-from partgraph_model.matching import hungarian
-from partgraph_model.model import LOSS_NAMES, StructureNetVAE
 from partgraph_model.ops.nearest import exact_squared_distances, reduce_chamfer
 
 

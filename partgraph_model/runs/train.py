@@ -26,17 +26,17 @@ from typing import Any
 import torch
 
 from partgraph.io.semantics import Semantics
-from partgraph_model.checkpoint import (
+from partgraph_model.data import ShapeDataset, find_semantics
+from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.model import LOSS_NAMES, ModelConfig, StructureNetVAE
+from partgraph_model.parts.registry import geometry_named
+from partgraph_model.runs.checkpoint import (
     load_checkpoint,
     model_from_checkpoint,
     restore_rng,
     save_checkpoint,
 )
-from partgraph_model.data import ShapeDataset, find_semantics
-from partgraph_model.device import resolve_device
-from partgraph_model.losses import LossWeights
-from partgraph_model.model import LOSS_NAMES, ModelConfig, StructureNetVAE
-from partgraph_model.parts.registry import geometry_named
+from partgraph_model.runs.device import resolve_device
 from partgraph_model.runs.folder import (
     VAE_RUN,
     RunError,

@@ -28,8 +28,11 @@ from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.structurenet import hier_dir
-from partgraph_model.boxes import unit_cube_samples
-from partgraph_model.device import resolve_device
+from partgraph_model.applications.sample import (
+    ProgressCallback,
+    generate_shapes,
+    reconstruct_shapes,
+)
 from partgraph_model.metrics.generation import (
     GenerationProtocol,
     generation_metrics,
@@ -41,9 +44,10 @@ from partgraph_model.metrics.reconstruction import (
     hungarian_box_matcher,
     summarize,
 )
-from partgraph_model.model import StructureNetVAE
+from partgraph_model.network.model import StructureNetVAE
+from partgraph_model.ops.boxes import unit_cube_samples
 from partgraph_model.parts.registry import geometry_of
-from partgraph_model.sample import ProgressCallback, generate_shapes, reconstruct_shapes
+from partgraph_model.runs.device import resolve_device
 
 METRICS_FILE = "metrics.json"
 
@@ -225,7 +229,7 @@ def resolve_dataset(run: str | os.PathLike, dataset: str | None) -> tuple[str, b
     """The dataset root and whether to use the clean subset lists: ``dataset`` when given,
     else what the run was trained on (its config.json)."""
     from partgraph_model.runs.folder import RunError
-    from partgraph_model.train import load_run_config
+    from partgraph_model.runs.train import load_run_config
 
     try:
         cfg = load_run_config(run) if Path(run).is_dir() else None
@@ -249,8 +253,8 @@ def evaluate_run(
     """Evaluate a trained run (folder or checkpoint) on a split of its dataset (or of
     ``dataset``), write ``metrics.json`` (default: in the run folder) and return the result
     and the path written."""
-    from partgraph_model.checkpoint import load_run_model
     from partgraph_model.data import load_shapes
+    from partgraph_model.runs.checkpoint import load_run_model
     from partgraph_model.runs.folder import VAE_RUN, find_checkpoint
 
     root, clean_default = resolve_dataset(run, dataset)

@@ -11,7 +11,7 @@ replaced by ``(1 - t) f_A + t f_B``, so the rest of A is re-encoded around it, a
 resulting code is decoded. The first step is A's reconstruction.
 
 The encoder pass with a replaced feature (:func:`encode_with_feature`) is a small
-adapter over :class:`~partgraph_model.model.StructureNetVAE`'s batch encoder, here
+adapter over :class:`~partgraph_model.network.model.StructureNetVAE`'s batch encoder, here
 because the model exposes only whole-shape encoding; a test keeps it equal to
 :meth:`StructureNetVAE.encode` when nothing is replaced.
 """
@@ -30,7 +30,7 @@ from partgraph.errors import PartgraphError
 from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Part, Shape
 from partgraph_model.data import collate
-from partgraph_model.model import StructureNetVAE
+from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.parts.registry import geometry_of
 
 

@@ -36,14 +36,14 @@ from partgraph.io.structurenet import (
     read_split_list,
     split_list_path,
 )
-from partgraph_model.device import resolve_device
-from partgraph_model.parts.cloud_data import PointCloudDataError, read_part_clouds
-from partgraph_model.pointcloud.part_ae import (
+from partgraph_model.network.part_autoencoder import (
     PartAEConfig,
     PartAutoencoder,
     ReconstructionWeights,
     reconstruction_losses,
 )
+from partgraph_model.parts.cloud_data import PointCloudDataError, read_part_clouds
+from partgraph_model.runs.device import resolve_device
 from partgraph_model.runs.folder import (
     PART_RUN,
     CheckpointError,

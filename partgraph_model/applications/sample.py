@@ -19,7 +19,7 @@ import torch
 from partgraph.export import export_shape, render_preview
 from partgraph.hierarchy import Shape
 from partgraph_model.data import DatasetError, check_shape
-from partgraph_model.model import StructureNetVAE
+from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.parts.base import PartGeometry
 
 PREVIEW_FILE = "preview.png"

@@ -12,13 +12,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from partgraph_model.boxes import (
+from partgraph_model.data import Relations
+from partgraph_model.ops.boxes import (
     CubeSamples,
     apply_transform,
     box_points,
     sym_transform,
 )
-from partgraph_model.data import Relations
 from partgraph_model.ops.nearest import squared_distances
 
 UNUSED_BOX_WEIGHT = 0.01
