@@ -8,7 +8,10 @@ import click
 
 from partgraph.io.structurenet import read_shape_json
 from partgraph_model.network.losses import LossWeights
+from partgraph_model.network.model import ModelConfig
+from partgraph_model.parts.cloud_model import DEFAULT_MATCH_POINTS
 from partgraph_model.parts.registry import GEOMETRIES, geometry_of
+from partgraph_model.runs.train import TrainConfig
 
 
 def _parse_weights(items: tuple[str, ...]) -> dict[str, float]:
@@ -38,12 +41,15 @@ def _threads(threads: int | None) -> None:
 @click.argument("dataset", type=click.Path(exists=True, file_okay=False))
 @click.option("--category", required=True, help="Category, e.g. Chair (reads <cat>_hier).")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run folder.")
-@click.option("--epochs", default=200, show_default=True)
-@click.option("--batch-size", default=32, show_default=True)
-@click.option("--lr", default=1e-3, show_default=True, help="Adam learning rate.")
-@click.option("--lr-decay-every", default=100, show_default=True, help="Epochs per decay.")
-@click.option("--lr-decay-factor", default=0.9, show_default=True)
-@click.option("--feature-size", default=256, show_default=True)
+@click.option("--epochs", default=TrainConfig.epochs, show_default=True)
+@click.option("--batch-size", default=TrainConfig.batch_size, show_default=True)
+@click.option("--lr", default=TrainConfig.lr, show_default=True, help="Adam learning rate.")
+@click.option(
+    "--lr-decay-every", default=TrainConfig.lr_decay_every, show_default=True,
+    help="Epochs per decay.",
+)  # fmt: skip
+@click.option("--lr-decay-factor", default=TrainConfig.lr_decay_factor, show_default=True)
+@click.option("--feature-size", default=ModelConfig.feature, show_default=True)
 @click.option("--hidden-size", type=int, default=None, help="Default: the feature size.")
 @click.option("--latent-size", type=int, default=None, help="Default: the feature size.")
 @click.option("--non-variational", is_flag=True, help="Train an autoencoder (no KL, z = mu).")
@@ -54,9 +60,12 @@ def _threads(threads: int | None) -> None:
     metavar="NAME=VALUE",
     help=f"Loss weight override; names: {', '.join(LossWeights.names())}.",
 )
-@click.option("--max-depth", default=10, show_default=True, help="Decoding depth limit.")
+@click.option(
+    "--max-depth", default=ModelConfig.max_depth, show_default=True,
+    help="Decoding depth limit.",
+)  # fmt: skip
 @click.option("--all-shapes", is_flag=True, help="Use the full split lists, not the clean subset.")
-@click.option("--seed", default=0, show_default=True)
+@click.option("--seed", default=TrainConfig.seed, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
 @click.option("--threads", type=int, default=None, help="CPU threads for torch.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
@@ -71,7 +80,7 @@ def _threads(threads: int | None) -> None:
 )  # fmt: skip
 @click.option(
     "--match-points", type=int, default=None,
-    help="--geometry pc: points per cloud in the matching cost (default 128).",
+    help=f"--geometry pc: points per cloud in the matching cost (default {DEFAULT_MATCH_POINTS}).",
 )  # fmt: skip
 @click.option("--freeze-part-decoder", is_flag=True, help="--geometry pc: keep it fixed too.")
 def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every,
@@ -81,8 +90,7 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
                   freeze_part_decoder) -> None:  # fmt: skip
     """Train the hierarchical graph VAE on DATASET: part boxes, or part point clouds with
     --geometry pc --part-encoder RUN (a pretrain-parts run)."""
-    from partgraph_model.network.model import ModelConfig
-    from partgraph_model.runs.train import TrainConfig, train
+    from partgraph_model.runs.train import train
 
     _threads(threads)
     options = {

@@ -19,7 +19,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -258,8 +258,8 @@ def _resolved(cfg: TrainConfig, resume: bool) -> TrainConfig:
         raise RunError(
             f"{cfg.out} already holds a run ({VAE_RUN.last}); pass --resume or another --out"
         )
-    cfg.geometry_options = geometry_named(cfg.geometry).check_options(cfg.geometry_options)
-    return cfg
+    options = geometry_named(cfg.geometry).check_options(cfg.geometry_options)
+    return replace(cfg, geometry_options=options)
 
 
 def train(
