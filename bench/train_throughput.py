@@ -10,7 +10,7 @@ Data: ``--source fixtures`` (default) generates procedural fixture chairs and bu
 StructureNet dataset from them with ``partgraph.dataset.build_dataset``; ``--source
 synthetic`` uses ``partgraph_model.testing.synthetic`` random hierarchies (no mesh processing).
 
-``--geometry pc`` times the point-cloud model (``partgraph_model.pointcloud``: frozen
+``--geometry pc`` times the point-cloud model (``partgraph_model.parts.cloud``: frozen
 PointNet part encoder, 1000-point part decoder, chamfer losses) against the box model,
 both batched, on the same shapes and their npz clouds.
 
