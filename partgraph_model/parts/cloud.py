@@ -35,6 +35,7 @@ from partgraph_model.parts.cloud_model import (
     PointCloudVAE,
     with_features,
 )
+from partgraph_model.runs.pretrain_parts import load_part_autoencoder
 
 
 def cloud_model_config(base: ModelConfig, part_ae: PartAutoencoder, **settings: Any) -> ModelConfig:
@@ -86,11 +87,9 @@ class CloudGeometry(PartGeometry):
         defaults = {
             f.name: f.default for f in dataclasses.fields(PCSettings) if f.name != "part_ae"
         }
-        return {"part_encoder": str(options["part_encoder"]), **defaults, **options}
+        return {**defaults, **options, "part_encoder": str(options["part_encoder"])}
 
     def new_model(self, cfg, semantics: Semantics) -> PointCloudVAE:
-        from partgraph_model.runs.pretrain_parts import load_part_autoencoder
-
         options = self.check_options(cfg.geometry_options)
         part_ae = load_part_autoencoder(options.pop("part_encoder"))
         return new_cloud_model(
