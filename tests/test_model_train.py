@@ -337,3 +337,16 @@ def test_asking_for_cuda_without_it_is_a_clear_error():
     assert resolve_device("auto").type == "cpu"
     with pytest.raises(DeviceError, match="CUDA is not available"):
         resolve_device("cuda")
+
+
+def test_training_uses_deterministic_kernels_and_restores_the_callers_setting(dataset, tmp_path):
+    from partgraph_model.runs.device import deterministic_algorithms
+
+    assert not torch.are_deterministic_algorithms_enabled()
+    with deterministic_algorithms():
+        assert torch.are_deterministic_algorithms_enabled()
+    assert not torch.are_deterministic_algorithms_enabled()
+    seen = []
+    train(tiny_config(dataset, tmp_path / "run", epochs=1), progress=False,
+          log=lambda _: seen.append(torch.are_deterministic_algorithms_enabled()))  # fmt: skip
+    assert seen and all(seen) and not torch.are_deterministic_algorithms_enabled()

@@ -1,6 +1,10 @@
-"""Choosing the torch device at run time: CUDA when there is one, else the CPU."""
+"""Choosing the torch device at run time (CUDA when there is one, else the CPU), and
+keeping training repeatable on it."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 
@@ -24,3 +28,22 @@ def resolve_device(name: str | torch.device | None = "auto") -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise DeviceError(f"device {str(name)!r} requested but CUDA is not available")
     return device
+
+
+@contextmanager
+def deterministic_algorithms() -> Iterator[None]:
+    """Run the block with torch's deterministic implementations where there are some
+    (a warning, not an error, where there are none), then restore the caller's setting.
+
+    Why: with 2 CPU threads some kernel of the point-cloud model's backward pass (its
+    rows are thousands of floats wide) otherwise adds in a thread-dependent order, and
+    two runs with the same seed ended a few last bits apart. The box model's results are
+    the same either way.
+    """
+    enabled = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)

@@ -36,7 +36,7 @@ from partgraph_model.runs.checkpoint import (
     restore_rng,
     save_checkpoint,
 )
-from partgraph_model.runs.device import resolve_device
+from partgraph_model.runs.device import deterministic_algorithms, resolve_device
 from partgraph_model.runs.folder import (
     VAE_RUN,
     RunError,
@@ -271,8 +271,14 @@ def train(
     """Train (or resume) a run; returns {"epochs": completed, "best_val": ..., "rows": ...}.
 
     The dataset is read and checked before anything is written (DatasetError on unknown
-    labels, too many children, missing boxes or an empty split)."""
-    cfg = _resolved(cfg, resume)
+    labels, too many children, missing boxes or an empty split). Torch runs with its
+    deterministic kernels (:func:`~partgraph_model.runs.device.deterministic_algorithms`),
+    so the same seed gives the same weights."""
+    with deterministic_algorithms():
+        return _train(_resolved(cfg, resume), resume, progress, log)
+
+
+def _train(cfg: TrainConfig, resume: bool, progress: bool, log: Callable[[str], None]) -> dict:
     out = Path(cfg.out)
     weights = cfg.loss_weights()
     device = resolve_device(cfg.device)
