@@ -28,7 +28,12 @@ from partgraph_model.metrics.reconstruction import ReconstructionErrors
 from partgraph_model.network.model import ModelConfig
 from partgraph_model.network.part_autoencoder import PartAutoencoder
 from partgraph_model.parts.base import GeometryError, PartGeometry
-from partgraph_model.parts.cloud_data import attach_part_clouds, write_cloud_shape_json
+from partgraph_model.parts.cloud_data import (
+    attach_part_clouds,
+    cloud_file,
+    read_part_clouds,
+    write_cloud_shape_json,
+)
 from partgraph_model.parts.cloud_model import (
     CloudPartEncoder,
     PCSettings,
@@ -63,11 +68,11 @@ def cloud_dataset(
     """``dataset`` (a split of the dataset at ``root``) with the npz clouds as its rows
     (N, 3P), and with ``encoder`` their cached features too (N, 3P + F); in place."""
     folder = hier_dir(root, dataset.semantics.category)
-    paths = [folder / f"{shape.name}.json" for shape in dataset.shapes]
-    attach_part_clouds(dataset.shapes, paths, num_points)
     rows = []
     for shape, arrays in zip(dataset.shapes, dataset.arrays, strict=True):
-        clouds = np.stack([part.points for part in shape.parts()])
+        # Rows only, not Part.points too: a PartNet category's clouds are gigabytes.
+        npz = cloud_file(folder / f"{shape.name}.json")
+        clouds = read_part_clouds(npz, shape, num_points)
         rows.append(dataclasses.replace(arrays, geometry=clouds.reshape(len(clouds), -1)))
     dataset.arrays = rows if encoder is None else [with_features(a, encoder) for a in rows]
     return dataset
