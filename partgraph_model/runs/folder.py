@@ -7,7 +7,8 @@ A run folder holds::
     <last>        state after the latest epoch (weights, optimiser, scheduler, RNG)
     <best>        the epoch with the lowest validation loss
 
-The checkpoint names differ by kind (:data:`VAE_RUN`, :data:`PART_RUN`). Checkpoints
+The checkpoint names differ by kind (:data:`VAE_RUN`, :data:`PART_RUN`,
+:data:`ABSTRACTION_RUN`). Checkpoints
 are ``torch.save`` files of plain data (tensors, numbers, strings, lists, dicts) tagged
 with a format name and version, read back with ``torch.load(weights_only=True)``:
 loading never runs code from the file. Every file is written atomically.
@@ -54,6 +55,9 @@ class RunLayout:
 VAE_RUN = RunLayout("last.pt", "best.pt", "partgraph.structurenet-box", 1, "partgraph StructureNet")
 PART_RUN = RunLayout(
     "checkpoint_last.pt", "checkpoint_best.pt", "partgraph-part-autoencoder", 1, "part autoencoder"
+)
+ABSTRACTION_RUN = RunLayout(
+    "abstraction_last.pt", "abstraction_best.pt", "partgraph-abstraction", 1, "shape abstraction"
 )
 
 

@@ -1,0 +1,375 @@
+"""Training the point encoder of shape abstraction (StructureNet section 6.4).
+
+A trained VAE run (its encoder e and decoder d) is frozen. A PointNet++ encoder e_O
+(:mod:`partgraph_model.network.pointnet2`) learns to map a point cloud sampled from a
+shape S into the VAE's latent space: the loss is ``|e(S) - e_O(sample(S))|^2`` (summed
+over the latent axes, averaged over shapes) on the mean of e(S). ``d(e_O(cloud))`` then
+abstracts a cloud into a part hierarchy of boxes.
+
+Inputs are drawn afresh every epoch from each shape's surface cloud
+(:func:`~partgraph_model.applications.abstraction_clouds.shape_cloud`: the npz leaf
+clouds, else leaf-box surface samples): a random subset of ``points`` points, with
+probability ``partial`` a partial view, and Gaussian noise of ``noise``. The dataset
+shapes are already normalised (centred, unit sphere), so training inputs are used as
+they are; ``partgraph abstract`` normalises raw clouds the same way.
+
+The run folder is :mod:`partgraph_model.runs.folder`'s (:data:`ABSTRACTION_RUN`):
+config.json, metrics.csv, ``abstraction_last.pt`` every epoch and ``abstraction_best.pt``
+on the lowest validation loss. A checkpoint holds the encoder and a copy of the frozen
+VAE, so the abstraction run does not depend on the VAE run folder afterwards.
+
+Determinism: the shuffle and the augmentation of epoch e come from a generator seeded
+by (seed, e); the encoder's initial weights from ``seed``; validation inputs are fixed
+(seeded by the shape's index). So ``resume`` after epoch k ends with the same weights as
+a run never interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from partgraph.hierarchy import Shape
+from partgraph_model.applications.abstraction_clouds import ShapeCloud, sample_input, shape_cloud
+from partgraph_model.data import load_shapes
+from partgraph_model.network.model import StructureNetVAE
+from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
+from partgraph_model.runs.checkpoint import load_run_model, model_from_checkpoint
+from partgraph_model.runs.device import resolve_device
+from partgraph_model.runs.folder import (
+    ABSTRACTION_RUN,
+    CheckpointError,
+    RunError,
+    find_checkpoint,
+    load_checkpoint_file,
+    metrics_rows,
+    metrics_text,
+    read_config,
+    save_checkpoint_file,
+    write_config,
+    write_metrics,
+)
+
+INPUT_KINDS = ("points",)
+"""What the encoder reads; images (the paper's other input) are not implemented."""
+
+METRICS_COLUMNS = ("epoch", "lr", "seconds", "train_loss", "val_full", "val_partial", "val_loss")
+
+
+@dataclass
+class AbstractionConfig:
+    """Everything a ``train-abstraction`` run depends on (saved as config.json)."""
+
+    run: str
+    out: str
+    dataset: str = ""
+    clean: bool = True
+    input: str = "points"
+    points: int = 10_000
+    epochs: int = 100
+    batch_size: int = 16
+    lr: float = 1e-3
+    lr_step: int = 40
+    lr_gamma: float = 0.5
+    noise: float = 0.005
+    partial: float = 0.3
+    seed: int = 0
+    device: str = "auto"
+    encoder: dict[str, Any] = field(default_factory=lambda: PointNet2Config().to_dict())
+
+    def __post_init__(self) -> None:
+        if self.input not in INPUT_KINDS:
+            raise RunError(f"input must be one of {INPUT_KINDS}, got {self.input!r}")
+        if min(self.points, self.epochs, self.batch_size, self.lr_step) < 1 or self.lr <= 0:
+            raise RunError("points, epochs, batch_size, lr and lr_step must be positive")
+        if not 0 <= self.partial <= 1 or self.noise < 0:
+            raise RunError(
+                f"partial must be in [0, 1] and noise >= 0: {self.partial}, {self.noise}"
+            )
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> AbstractionConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in raw.items() if k in names})
+
+
+# ---------------------------------------------------------------------------
+# The model: a point encoder in front of a frozen VAE
+
+
+@dataclass
+class AbstractionModel:
+    """The trained point encoder e_O and the frozen VAE whose latent space it maps into."""
+
+    encoder: PointNet2Encoder
+    vae: StructureNetVAE
+    config: AbstractionConfig
+
+    @torch.no_grad()
+    def encode_points(self, clouds: Tensor) -> Tensor:
+        """Clouds (B, N, 3) in the dataset frame -> latent codes (B, Z)."""
+        self.encoder.eval()
+        return self.encoder(clouds.to(self.vae.device))
+
+    @torch.no_grad()
+    def abstract(self, clouds: Tensor, names: Sequence[str] | None = None) -> list[Shape]:
+        """Clouds (B, N, 3) -> B decoded part hierarchies (boxes), d(e_O(cloud))."""
+        return self.vae.decode(self.encode_points(clouds), names)
+
+
+def freeze(model: torch.nn.Module) -> torch.nn.Module:
+    """``model`` in eval mode with no parameter taking gradients."""
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def load_abstraction(
+    path: str | os.PathLike, device: str | torch.device = "cpu", which: str = "best"
+) -> AbstractionModel:
+    """The model of an abstraction run folder (its ``which`` checkpoint, best falling back
+    to last) or checkpoint file, in eval mode."""
+    path = find_checkpoint(path, ABSTRACTION_RUN, which)
+    payload = load_checkpoint_file(path, ABSTRACTION_RUN)
+    try:
+        config = AbstractionConfig.from_dict(json.loads(payload["config"]))
+        encoder = PointNet2Encoder(PointNet2Config.from_dict(json.loads(payload["encoder_config"])))
+        encoder.load_state_dict(payload["encoder"])
+        vae_payload = {"config": payload["vae_config"], "model": payload["vae_model"]}
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: bad abstraction checkpoint: {exc}") from None
+    vae = freeze(model_from_checkpoint(vae_payload, device, path))
+    return AbstractionModel(freeze(encoder.to(device)), vae, config)
+
+
+# ---------------------------------------------------------------------------
+# Data
+
+
+@dataclass
+class SplitData:
+    """A split's shapes, their surface clouds and their target codes e(S) (N, Z)."""
+
+    shapes: list[Shape]
+    clouds: list[ShapeCloud]
+    targets: Tensor
+
+
+@torch.no_grad()
+def latent_means(vae: StructureNetVAE, shapes: Sequence[Shape], batch_size: int = 32) -> Tensor:
+    """The VAE encoder's mean code (N, Z) of each shape, on the VAE's device."""
+    vae.eval()
+    parts = [
+        vae.encode(list(shapes[i : i + batch_size]))[0] for i in range(0, len(shapes), batch_size)
+    ]
+    return torch.cat(parts)
+
+
+def load_split(cfg: AbstractionConfig, vae: StructureNetVAE, split: str) -> SplitData:
+    """The shapes of ``split`` of the run's dataset with their clouds and targets."""
+    category = vae.config.category
+    shapes = load_shapes(
+        cfg.dataset, category, split, vae.semantics, cfg.clean, vae.config.max_children
+    )
+    clouds = [shape_cloud(s, cfg.dataset, cfg.points, cfg.seed + i) for i, s in enumerate(shapes)]
+    return SplitData(shapes, clouds, latent_means(vae, shapes))
+
+
+def input_batch(
+    data: SplitData,
+    indices: Sequence[int],
+    count: int,
+    generator: torch.Generator,
+    noise: float,
+    partial: float | bool,
+) -> Tensor:
+    """Encoder inputs (B, count, 3) of the shapes at ``indices``, drawn in that order
+    from ``generator``; ``partial`` a probability (or True/False for all/none)."""
+    out = []
+    for i in indices:
+        if isinstance(partial, bool):
+            view = partial
+        else:
+            view = bool(torch.rand((), generator=generator) < partial)
+        points = torch.from_numpy(data.clouds[i].points)
+        out.append(sample_input(points, count, generator, noise, view)[0])
+    return torch.stack(out)
+
+
+def fixed_input_batch(
+    data: SplitData, indices: Sequence[int], count: int, partial: bool, seed: int
+) -> Tensor:
+    """The fixed (validation, evaluation) inputs of shapes ``indices``: shape i's drawn
+    from a generator seeded by (seed, i), without noise."""
+    return torch.stack(
+        [
+            input_batch(
+                data, [i], count, torch.Generator().manual_seed(seed * 7919 + i), 0.0, partial
+            )[0]
+            for i in indices
+        ]
+    )
+
+
+def latent_loss(pred: Tensor, target: Tensor) -> Tensor:
+    """Per-shape squared distance (B,) between predicted and target codes (B, Z)."""
+    return ((pred - target) ** 2).sum(dim=-1)
+
+
+# ---------------------------------------------------------------------------
+# The loop
+
+
+def _validate(encoder, data: SplitData, cfg: AbstractionConfig, device) -> dict[str, float]:
+    encoder.eval()
+    result = {}
+    with torch.no_grad():
+        for name, partial in (("val_full", False), ("val_partial", True)):
+            total = 0.0
+            for start in range(0, len(data.shapes), cfg.batch_size):
+                idx = list(range(start, min(start + cfg.batch_size, len(data.shapes))))
+                clouds = fixed_input_batch(data, idx, cfg.points, partial, cfg.seed).to(device)
+                total += float(latent_loss(encoder(clouds), data.targets[idx]).sum())
+            result[name] = total / len(data.shapes)
+    result["val_loss"] = (result["val_full"] + result["val_partial"]) / 2
+    return result
+
+
+def _train_epoch(
+    encoder, optimizer, data: SplitData, cfg: AbstractionConfig, epoch: int, device, on_step
+) -> float:
+    encoder.train()
+    generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+    order = torch.randperm(len(data.shapes), generator=generator).tolist()
+    total = 0.0
+    for start in range(0, len(order), cfg.batch_size):
+        idx = order[start : start + cfg.batch_size]
+        clouds = input_batch(data, idx, cfg.points, generator, cfg.noise, cfg.partial).to(device)
+        loss = latent_loss(encoder(clouds), data.targets[idx])
+        mean = loss.mean()
+        if not torch.isfinite(mean):
+            raise FloatingPointError(f"non-finite loss in epoch {epoch + 1}")
+        optimizer.zero_grad(set_to_none=True)
+        mean.backward()
+        optimizer.step()
+        total += float(loss.detach().sum())
+        if on_step is not None:
+            on_step(len(idx), float(mean.detach()))
+    return total / len(order)
+
+
+def _resolved(cfg: AbstractionConfig, resume: bool) -> AbstractionConfig:
+    """Fill in the dataset from the VAE run; on resume check the saved configuration."""
+    if not cfg.dataset:
+        from partgraph_model.applications.evaluate import resolve_dataset
+
+        root, clean = resolve_dataset(cfg.run, None)
+        cfg = AbstractionConfig.from_dict({**asdict(cfg), "dataset": root, "clean": clean})
+    out = Path(cfg.out)
+    if not resume and (out / ABSTRACTION_RUN.last).exists():
+        raise RunError(
+            f"{out} already holds a run ({ABSTRACTION_RUN.last}); pass --resume or another --out"
+        )
+    if resume:
+        saved = AbstractionConfig.from_dict(read_config(out, ABSTRACTION_RUN))
+        mine, theirs = asdict(cfg), asdict(saved)
+        differ = [k for k in mine if k not in ("epochs", "device") and mine[k] != theirs[k]]
+        if differ:
+            raise RunError(
+                f"{out}: cannot resume with a different configuration ({', '.join(differ)})"
+            )
+    return cfg
+
+
+def train_abstraction(
+    cfg: AbstractionConfig,
+    resume: bool = False,
+    on_step: Callable[[int, float], None] | None = None,
+    log: Callable[[str], None] = print,
+) -> list[dict]:
+    """Train (or resume) the point encoder as ``cfg`` says; returns every epoch's metrics
+    row so far (numbers)."""
+    cfg = _resolved(cfg, resume)
+    device = resolve_device(cfg.device)
+    out = Path(cfg.out)
+    vae = freeze(load_run_model(cfg.run, device))
+    train_data = load_split(cfg, vae, "train")
+    val_data = load_split(cfg, vae, "val")
+    torch.manual_seed(cfg.seed)
+    encoder_config = PointNet2Config.from_dict({**cfg.encoder, "out": vae.config.latent})
+    encoder = PointNet2Encoder(encoder_config).to(device)
+    optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.lr)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg.lr_step, cfg.lr_gamma)
+    start, best, rows = 0, math.inf, []
+    if resume:
+        start, best, rows = _restore(out, encoder, optimizer, scheduler)
+        log(f"resuming {out} after epoch {start}")
+    write_config(out, ABSTRACTION_RUN, asdict(cfg))
+    vae_weights = {k: v.detach().cpu() for k, v in vae.state_dict().items()}
+    for epoch in range(start, cfg.epochs):
+        began = time.perf_counter()
+        lr = optimizer.param_groups[0]["lr"]
+        train_loss = _train_epoch(encoder, optimizer, train_data, cfg, epoch, device, on_step)
+        scheduler.step()
+        row = {"epoch": epoch + 1, "lr": lr, "train_loss": train_loss}
+        row.update(_validate(encoder, val_data, cfg, device))
+        row["seconds"] = time.perf_counter() - began
+        rows.append({k: row[k] for k in METRICS_COLUMNS})
+        improved = row["val_loss"] < best
+        best = min(best, row["val_loss"])
+        text = metrics_text(METRICS_COLUMNS, [_formatted(r) for r in rows])
+        payload = {
+            "epoch": epoch + 1,
+            "config": cfg.to_json(),
+            "encoder_config": json.dumps(encoder_config.to_dict(), sort_keys=True),
+            "encoder": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
+            "vae_config": vae.config.to_json(),
+            "vae_model": vae_weights,
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "best": best,
+            "metrics": text,
+        }
+        if improved:
+            save_checkpoint_file(out / ABSTRACTION_RUN.best, ABSTRACTION_RUN, payload)
+        save_checkpoint_file(out / ABSTRACTION_RUN.last, ABSTRACTION_RUN, payload)
+        write_metrics(out / ABSTRACTION_RUN.metrics, METRICS_COLUMNS, [_formatted(r) for r in rows])
+        log(
+            f"epoch {epoch + 1}: train {train_loss:.4f}  val {row['val_full']:.4f} (full)"
+            f" {row['val_partial']:.4f} (partial)" + ("  (best)" if improved else "")
+        )
+    return rows
+
+
+def _formatted(row: dict) -> dict:
+    return {k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()}
+
+
+def _restore(out: Path, encoder, optimizer, scheduler) -> tuple[int, float, list[dict]]:
+    payload = load_checkpoint_file(out / ABSTRACTION_RUN.last, ABSTRACTION_RUN)
+    try:
+        encoder.load_state_dict(payload["encoder"])
+        optimizer.load_state_dict(payload["optimizer"])
+        scheduler.load_state_dict(payload["scheduler"])
+        torch.set_rng_state(payload["torch_rng"])
+        rows = [
+            {k: (int(v) if k == "epoch" else float(v)) for k, v in r.items()}
+            for r in metrics_rows(payload["metrics"])
+        ]
+        return int(payload["epoch"]), float(payload["best"]), rows
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{out}: bad abstraction checkpoint state: {exc}") from None
