@@ -194,34 +194,33 @@ def input_batch(
     count: int,
     generator: torch.Generator,
     noise: float,
-    partial: float | bool,
+    partial: float,
 ) -> Tensor:
-    """Encoder inputs (B, count, 3) of the shapes at ``indices``, drawn in that order
-    from ``generator``; ``partial`` a probability (or True/False for all/none)."""
+    """Training inputs (B, count, 3) of the shapes at ``indices``, drawn in that order
+    from ``generator``; each is a partial view with probability ``partial``."""
     out = []
     for i in indices:
-        if isinstance(partial, bool):
-            view = partial
-        else:
-            view = bool(torch.rand((), generator=generator) < partial)
+        view = bool(torch.rand((), generator=generator) < partial)
         points = torch.from_numpy(data.clouds[i].points)
         out.append(sample_input(points, count, generator, noise, view)[0])
     return torch.stack(out)
 
 
+def fixed_input(
+    cloud: ShapeCloud, count: int, partial: bool, seed: int, index: int
+) -> tuple[Tensor, Tensor]:
+    """The fixed (validation, evaluation) input of shape number ``index``: drawn from a
+    generator seeded by (seed, index), without noise; the input (count, 3) and each
+    input point's row in ``cloud`` (count,)."""
+    generator = torch.Generator().manual_seed(seed * 7919 + index)
+    return sample_input(torch.from_numpy(cloud.points), count, generator, 0.0, partial)
+
+
 def fixed_input_batch(
     data: SplitData, indices: Sequence[int], count: int, partial: bool, seed: int
 ) -> Tensor:
-    """The fixed (validation, evaluation) inputs of shapes ``indices``: shape i's drawn
-    from a generator seeded by (seed, i), without noise."""
-    return torch.stack(
-        [
-            input_batch(
-                data, [i], count, torch.Generator().manual_seed(seed * 7919 + i), 0.0, partial
-            )[0]
-            for i in indices
-        ]
-    )
+    """:func:`fixed_input` of the shapes at ``indices``, stacked (B, count, 3)."""
+    return torch.stack([fixed_input(data.clouds[i], count, partial, seed, i)[0] for i in indices])
 
 
 def latent_loss(pred: Tensor, target: Tensor) -> Tensor:
