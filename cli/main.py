@@ -81,6 +81,23 @@ COMMANDS: dict[str, LazyCommand] = {
         "--part, between their part subtrees' features inside SHAPE_A): step_XX.json, box "
         "meshes and interpolation.png in OUT.",
     ),
+    "train-abstraction": LazyCommand(
+        "cli.abstraction:train_abstraction_command",
+        "Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept "
+        "frozen), so that its decoder abstracts point clouds into part hierarchies.",
+    ),
+    "abstract": LazyCommand(
+        "cli.abstraction:abstract_command",
+        "Abstract the point cloud or mesh INPUT into a part hierarchy of boxes with the trained"
+        " ABSTRACTION run: writes the hierarchy JSON, its boxes, a per-point segmentation (PLY"
+        " and labels) and a PNG.",
+    ),
+    "eval-abstraction": LazyCommand(
+        "cli.abstraction:eval_abstraction_command",
+        "Score the ABSTRACTION run on a held-out split: full and partial point inputs, a "
+        "retrieval baseline and the auto-encoder's own reconstruction (chamfer, E_P/E_H/E_R, "
+        "segmentation accuracy); prints a table and writes metrics.json.",
+    ),
 }
 
 

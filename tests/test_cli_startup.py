@@ -29,6 +29,9 @@ PIPELINE = [
     "reconstruct",
     "eval",
     "interpolate",
+    "train-abstraction",
+    "abstract",
+    "eval-abstraction",
 ]
 HEAVY = ("numpy", "scipy", "trimesh", "open3d", "torch")
 

@@ -1,0 +1,135 @@
+"""``partgraph train-abstraction``, ``abstract`` and ``eval-abstraction``: shape
+abstraction of point clouds with a trained box VAE (StructureNet section 6.4)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from partgraph_model.runs.train_abstraction import AbstractionConfig
+
+_DEFAULTS = AbstractionConfig(run="", out="")
+
+
+@click.command("train-abstraction")
+@click.argument("run", type=click.Path(exists=True))
+@click.option("--input", "input_kind", type=click.Choice(["points"]), default="points",
+              show_default=True, help="What the encoder reads (images: not implemented)."
+              )  # fmt: skip
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Dataset root (default: the one RUN was trained on).")  # fmt: skip
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Run folder.")
+@click.option("--points", default=_DEFAULTS.points, show_default=True,
+              help="Points in every input cloud.")  # fmt: skip
+@click.option("--epochs", default=_DEFAULTS.epochs, show_default=True)
+@click.option("--batch-size", default=_DEFAULTS.batch_size, show_default=True)
+@click.option("--lr", default=_DEFAULTS.lr, show_default=True, help="Adam learning rate.")
+@click.option("--noise", default=_DEFAULTS.noise, show_default=True,
+              help="Std of the Gaussian noise added to training inputs (shape units).")  # fmt: skip
+@click.option("--partial", default=_DEFAULTS.partial, show_default=True,
+              help="Probability that a training input is a partial view.")  # fmt: skip
+@click.option("--all-shapes", is_flag=True, help="Full split lists, not the clean subset.")
+@click.option("--seed", default=_DEFAULTS.seed, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
+@click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def train_abstraction_command(run, input_kind, dataset, out, points, epochs, batch_size, lr,
+                              noise, partial, all_shapes, seed, device, resume,
+                              no_progress) -> None:  # fmt: skip
+    """Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept
+    frozen), so that its decoder abstracts point clouds into part hierarchies."""
+    from partgraph_model.runs.train_abstraction import train_abstraction
+
+    cfg = AbstractionConfig(
+        run=str(Path(run).resolve()),
+        out=str(out),
+        dataset="" if dataset is None else str(dataset),
+        clean=not all_shapes,
+        input=input_kind,
+        points=points,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        noise=noise,
+        partial=partial,
+        seed=seed,
+        device=device,
+    )
+    bar = None
+    if not no_progress:
+        from tqdm import tqdm
+
+        # disable=None: no bar when stderr is not a terminal (logs, CI)
+        bar = tqdm(unit="shape", leave=False, disable=None)
+
+    def on_step(n: int, loss: float) -> None:
+        bar.update(n)
+        bar.set_postfix({"loss": f"{loss:.4f}"}, refresh=False)
+
+    rows = train_abstraction(cfg, resume, None if bar is None else on_step, click.echo)
+    if bar is not None:
+        bar.close()
+    if rows:
+        best = min(r["val_loss"] for r in rows)
+        click.echo(f"done: {rows[-1]['epoch']} epochs, best validation loss {best:.4f}")
+
+
+@click.command("abstract")
+@click.argument("abstraction", type=click.Path(exists=True))
+@click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--no-normalize", is_flag=True,
+              help="INPUT is already in the dataset frame (centred, unit sphere).")  # fmt: skip
+@click.option("--seed", default=0, show_default=True,
+              help="Seed of the point subset (and of mesh surface sampling).")  # fmt: skip
+@click.option("--device", default="auto", show_default=True)
+def abstract_command(abstraction, input_path, out, no_normalize, seed, device) -> None:
+    """Abstract the point cloud or mesh INPUT into a part hierarchy of boxes with the
+    trained ABSTRACTION run: writes the hierarchy JSON, its boxes, a per-point
+    segmentation (PLY and labels) and a PNG."""
+    from partgraph_model.applications.abstract import abstract_file
+    from partgraph_model.runs.device import resolve_device
+    from partgraph_model.runs.train_abstraction import load_abstraction
+
+    model = load_abstraction(abstraction, resolve_device(device))
+    result, _ = abstract_file(model, input_path, out, not no_normalize, seed)
+    leaves = len(result.shape.leaves())
+    click.echo(
+        f"{Path(input_path).name}: {len(result.points)} points -> {len(result.shape.parts())}"
+        f" parts ({leaves} leaves) -> {out}"
+    )
+
+
+@click.command("eval-abstraction")
+@click.argument("abstraction", type=click.Path(exists=True))
+@click.option("--split", default="test", show_default=True, help="Split list to evaluate.")
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Dataset root (default: the one the run was trained on).")  # fmt: skip
+@click.option("--points", type=int, default=None,
+              help="Input points a shape (default: the training input size).")  # fmt: skip
+@click.option("--chamfer-points", default=2048, show_default=True,
+              help="Box-surface samples of an abstraction for the chamfer.")  # fmt: skip
+@click.option("--seed", default=0, show_default=True)
+@click.option("--limit", type=int, default=None, help="Only the first N shapes of the split.")
+@click.option("--device", default="auto", show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="metrics.json path (default: ABSTRACTION/metrics.json).")  # fmt: skip
+def eval_abstraction_command(abstraction, split, dataset, points, chamfer_points, seed, limit,
+                             device, out) -> None:  # fmt: skip
+    """Score the ABSTRACTION run on a held-out split: full and partial point inputs, a
+    retrieval baseline and the auto-encoder's own reconstruction (chamfer, E_P/E_H/E_R,
+    segmentation accuracy); prints a table and writes metrics.json."""
+    from partgraph_model.applications.evaluate_abstraction import (
+        AbstractionEvalSettings,
+        evaluate_abstraction_run,
+        format_table,
+    )
+
+    settings = AbstractionEvalSettings(
+        split=split, points=points, chamfer_points=chamfer_points, seed=seed, device=device,
+        limit=limit,
+    )  # fmt: skip
+    result, path = evaluate_abstraction_run(abstraction, settings, dataset, out)
+    click.echo(format_table(result))
+    click.echo(f"wrote {path}")
