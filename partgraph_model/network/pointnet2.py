@@ -41,18 +41,23 @@ def farthest_point_sample(
     b, n, _ = xyz.shape
     if not 1 <= count <= n:
         raise ValueError(f"cannot sample {count} of {n} points")
-    chosen = torch.zeros(b, count, dtype=torch.long, device=xyz.device)
+    device = xyz.device
+    # Coordinates first and contiguous: each step is a few passes over (3, B, N),
+    # several times faster than reducing the short last axis of (B, N, 3).
+    coords = xyz.permute(2, 0, 1).contiguous()
+    chosen = torch.zeros(b, count, dtype=torch.long, device=device)
     if generator is not None:
-        first = torch.randint(n, (b,), generator=generator).to(xyz.device)
+        current = torch.randint(n, (b,), generator=generator).to(device)
     else:
-        first = torch.zeros(b, dtype=torch.long, device=xyz.device)
-    nearest = torch.full((b, n), float("inf"), dtype=xyz.dtype, device=xyz.device)
-    rows = torch.arange(b, device=xyz.device)
-    current = first
+        current = torch.zeros(b, dtype=torch.long, device=device)
+    nearest = torch.full((b, n), float("inf"), dtype=xyz.dtype, device=device)
+    squared = torch.empty(b, n, dtype=xyz.dtype, device=device)
     for k in range(count):
         chosen[:, k] = current
-        centre = xyz[rows, current].unsqueeze(1)  # (B, 1, 3)
-        nearest = torch.minimum(nearest, ((xyz - centre) ** 2).sum(-1))
+        centre = coords.gather(2, current.view(1, b, 1).expand(3, b, 1))  # (3, B, 1)
+        diff = coords - centre
+        torch.sum(diff * diff, dim=0, out=squared)
+        torch.minimum(nearest, squared, out=nearest)
         current = nearest.argmax(dim=1)
     return chosen
 
@@ -73,7 +78,7 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, k: int) -> Tensor:
         d2 = torch.cdist(centres[part], xyz[part]) ** 2  # (b', S, N)
         inside = d2 <= radius * radius
         # The k smallest indices inside: the k largest of -index, with outside at -n.
-        key = torch.where(inside, -index.to(d2.dtype), torch.tensor(-float(n), dtype=d2.dtype))
+        key = torch.where(inside, -index.to(d2.dtype), -float(n))
         values, picked = key.topk(k_eff, dim=-1, sorted=True)
         found = values > -n
         first = torch.where(found[..., :1], picked[..., :1], d2.argmin(-1, keepdim=True))

@@ -1,0 +1,105 @@
+"""Benchmark shape abstraction of point clouds (not a test).
+
+On random synthetic hierarchies (``partgraph_model.testing.synthetic``; no npz, so the
+inputs are leaf-box surface samples) it trains a box auto-encoder for a few epochs,
+then the point encoder (default PointNet++ sizes, ``--points`` points an input), and
+prints:
+
+* the time to abstract one 10k-point cloud (read from memory, normalise, encode, decode,
+  segment every point; median of ``--repeats`` after one warm-up; target < 0.5 s on a CPU);
+* the point encoder's training throughput, shapes per second of training steps (data
+  augmentation, forward, backward, Adam), timed between the first and the last step;
+* the ``eval-abstraction`` table on the test split (full vs partial vs retrieval vs the
+  auto-encoder's upper bound). With seconds of training these numbers only show that the
+  protocol runs; they are not the quality of a trained model.
+
+    .venv/bin/python bench/abstraction.py [--train 24] [--epochs 2] [--points 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--train", type=int, default=24, help="training shapes")
+    parser.add_argument("--test", type=int, default=6, help="test (and val) shapes")
+    parser.add_argument("--vae-epochs", type=int, default=4)
+    parser.add_argument("--epochs", type=int, default=2, help="point-encoder epochs")
+    parser.add_argument("--points", type=int, default=10_000)
+    parser.add_argument("--feature", type=int, default=256, help="box AE feature/latent size")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+
+    import numpy as np
+    import torch
+
+    from partgraph_model.applications.abstract import abstract_cloud
+    from partgraph_model.applications.abstraction_clouds import box_cloud
+    from partgraph_model.applications.evaluate_abstraction import (
+        AbstractionEvalSettings,
+        evaluate_abstraction_run,
+        format_table,
+    )
+    from partgraph_model.network.model import ModelConfig
+    from partgraph_model.runs.train import TrainConfig, train
+    from partgraph_model.runs.train_abstraction import (
+        AbstractionConfig,
+        load_abstraction,
+        train_abstraction,
+    )
+    from partgraph_model.testing.synthetic import random_shape, write_random_dataset
+
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory(prefix="abs_bench_") as tmp:
+        tmp = Path(tmp)
+        splits = {"train": args.train, "val": args.test, "test": args.test}
+        write_random_dataset(tmp / "ds", splits=splits, seed=7)
+        size = args.feature
+        model = ModelConfig(feature=size, hidden=size, latent=size, variational=False)
+        vae = TrainConfig(
+            dataset=str(tmp / "ds"), category="Chair", out=str(tmp / "vae"),
+            epochs=args.vae_epochs, batch_size=8, model=model, device=args.device,
+        )  # fmt: skip
+        began = time.perf_counter()
+        train(vae, progress=False, log=lambda _: None)
+        print(f"box auto-encoder: {args.vae_epochs} epochs in {time.perf_counter() - began:.1f} s")
+
+        steps: list[tuple[float, int]] = []
+        cfg = AbstractionConfig(run=str(tmp / "vae"), out=str(tmp / "abs"), points=args.points,
+                                epochs=args.epochs, batch_size=8, device=args.device)  # fmt: skip
+        train_abstraction(cfg, on_step=lambda n, _: steps.append((time.perf_counter(), n)),
+                          log=print)  # fmt: skip
+        if len(steps) > 1:
+            shapes = sum(n for _, n in steps[1:])
+            rate = shapes / (steps[-1][0] - steps[0][0])
+            print(f"point-encoder training: {rate:.2f} shapes/s ({args.points} points, batch 8)")
+
+        abstraction = load_abstraction(tmp / "abs", args.device)
+        cloud = box_cloud(random_shape(12345), 10_000, seed=0).points * 1.7 + 0.3
+        abstract_cloud(abstraction, cloud)  # warm-up
+        times = []
+        for _ in range(args.repeats):
+            began = time.perf_counter()
+            result = abstract_cloud(abstraction, cloud)
+            times.append(time.perf_counter() - began)
+        median = statistics.median(times)
+        print(
+            f"abstract one 10k-point cloud: {median:.3f} s median of {args.repeats}"
+            f" (min {min(times):.3f}; target < 0.5 s): {len(result.shape.parts())} parts,"
+            f" {len(np.unique(result.leaf))} leaves used"
+        )
+        settings = AbstractionEvalSettings(device=args.device)
+        result, _ = evaluate_abstraction_run(tmp / "abs", settings, out=tmp / "metrics.json")
+        print(format_table(result))
+
+
+if __name__ == "__main__":
+    main()
