@@ -321,3 +321,29 @@ def test_cli_round_trip(vae_run, tmp_path):
     done = runner.invoke(cli, ["abstract", str(out), str(bad), "--out", str(tmp_path / "x")])
     assert done.exit_code == 1
     assert done.output.count("\n") == 1 and str(bad) in done.output and "NaN" in done.output
+
+
+def test_upper_bound_is_the_autoencoders_own_reconstruction(abs_run, tmp_path):
+    from partgraph_model.applications.evaluate import evaluate_reconstruction
+
+    result, _ = evaluate_abstraction_run(
+        abs_run, AbstractionEvalSettings(chamfer_points=64), out=tmp_path / "m.json"
+    )
+    model = load_abstraction(abs_run)
+    shapes = load_split(model.config, model.vae, "test").shapes
+    summary, _ = evaluate_reconstruction(model.vae, shapes)
+    upper = result["methods"]["upper_bound"]["metrics"]
+    for key in ("E_P", "E_H", "E_R"):
+        assert upper[key] == pytest.approx(summary[key])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_pointnet2_on_cuda_matches_cpu():
+    from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
+
+    torch.manual_seed(0)
+    encoder = PointNet2Encoder(PointNet2Config.from_dict({**ENCODER, "out": 8}))
+    clouds = torch.rand(3, 500, 3) * 2 - 1
+    on_cpu = encoder(clouds)
+    on_gpu = encoder.cuda()(clouds.cuda()).cpu()
+    assert torch.allclose(on_cpu, on_gpu, atol=1e-4)
