@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 from partgraph.hierarchy import Box
+from partgraph.io.structurenet import geo_dir, write_points_npz
 from partgraph_model.applications.abstract import (
     MIN_POINTS,
     abstract_cloud,
@@ -29,6 +30,7 @@ from partgraph_model.applications.abstraction_clouds import (
     box_surface_distances,
     normalize_cloud,
     sample_input,
+    shape_cloud,
     visible_indices,
 )
 from partgraph_model.applications.evaluate_abstraction import (
@@ -133,6 +135,18 @@ def test_box_cloud_points_lie_on_their_leaf_boxes():
             torch.as_tensor(cloud.points[i : i + 1]), [parts[cloud.leaf[i]].box]
         )
         assert float(d) < 1e-5
+
+
+def test_shape_cloud_reads_the_leaves_rows_of_the_npz(tmp_path):
+    shape = random_shape(4)
+    rows = np.random.default_rng(0).random((len(shape.parts()), 7, 3)).astype(np.float32)
+    write_points_npz(geo_dir(tmp_path, "Chair") / f"{shape.name}.npz", rows)
+    cloud = shape_cloud(shape, tmp_path)
+    leaves = [p.id for p in shape.leaves()]
+    assert np.array_equal(cloud.points, rows[leaves].reshape(-1, 3))
+    assert np.array_equal(cloud.leaf, np.repeat(leaves, 7))
+    fallback = shape_cloud(shape, tmp_path / "elsewhere", pool=300)  # no npz: the boxes
+    assert fallback.points.shape == (300, 3)
 
 
 def test_sample_input_subsets_partial_views_and_noise():
