@@ -13,7 +13,9 @@ prints:
   auto-encoder's upper bound). With seconds of training these numbers only show that the
   protocol runs; they are not the quality of a trained model.
 
-    .venv/bin/python bench/abstraction.py [--train 24] [--epochs 2] [--points 10000]
+    .venv/bin/python bench/abstraction.py [--train 16] [--epochs 2] [--points 10000]
+
+About 1.5 minutes on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -27,9 +29,11 @@ from pathlib import Path
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--train", type=int, default=24, help="training shapes")
-    parser.add_argument("--test", type=int, default=6, help="test (and val) shapes")
-    parser.add_argument("--vae-epochs", type=int, default=4)
+    parser.add_argument("--train", type=int, default=16, help="training shapes")
+    parser.add_argument("--test", type=int, default=4, help="test (and val) shapes")
+    parser.add_argument(
+        "--vae-epochs", type=int, default=40, help="enough for decodes of several parts"
+    )
     parser.add_argument("--epochs", type=int, default=2, help="point-encoder epochs")
     parser.add_argument("--points", type=int, default=10_000)
     parser.add_argument("--feature", type=int, default=256, help="box AE feature/latent size")
