@@ -42,6 +42,7 @@ from partgraph.hierarchy import Shape
 from partgraph_model.applications.abstraction_clouds import ShapeCloud, sample_input, shape_cloud
 from partgraph_model.data import load_shapes
 from partgraph_model.network.model import StructureNetVAE
+from partgraph_model.network.part_autoencoder import freeze
 from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
 from partgraph_model.runs.checkpoint import load_run_model, model_from_checkpoint
 from partgraph_model.runs.device import resolve_device
@@ -127,14 +128,6 @@ class AbstractionModel:
     def abstract(self, clouds: Tensor, names: Sequence[str] | None = None) -> list[Shape]:
         """Clouds (B, N, 3) -> B decoded part hierarchies (boxes), d(e_O(cloud))."""
         return self.vae.decode(self.encode_points(clouds), names)
-
-
-def freeze(model: torch.nn.Module) -> torch.nn.Module:
-    """``model`` in eval mode with no parameter taking gradients."""
-    model.eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
-    return model
 
 
 def load_abstraction(
