@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from fixture_files import node_mesh, nodes_of, read_obj, tree_files
 
 from cli.fixtures import make_fixtures_command
 from partgraph.fixtures import (
@@ -25,7 +26,6 @@ from partgraph.fixtures import (
 from partgraph.fixtures import primitives as P
 from partgraph.geometry.distance import bounding_sphere, point_surface_distance, surface_distance
 from partgraph.geometry.mesh import clean_mesh
-from partgraph.hierarchy import PartMesh
 from partgraph.io import partnet
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,43 +38,12 @@ SHAPES = sorted(COMMITTED.iterdir())
 # helpers: an independent reading of the files (not the generator's own code)
 
 
-def read_obj(path: Path) -> PartMesh:
-    verts, faces = [], []
-    for line in path.read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            faces.append([int(x) - 1 for x in line.split()[1:4]])
-    return PartMesh(np.array(verts).reshape(-1, 3), np.array(faces, dtype=np.int64).reshape(-1, 3))
-
-
-def nodes_of(folder: Path) -> list[dict]:
-    tree = json.loads((folder / "result_after_merging.json").read_text())
-    out, stack = [], [tree[0]]
-    while stack:
-        n = stack.pop()
-        out.append(n)
-        stack += reversed(n.get("children", []))
-    return out
-
-
-def node_mesh(folder: Path, node: dict) -> PartMesh:
-    meshes = [read_obj(folder / "objs" / f"{o}.obj") for o in node["objs"]]
-    return clean_mesh(PartMesh.concatenate(meshes))
-
-
 def full_labels(node: dict, prefix: str = "") -> list[str]:
     path = f"{prefix}/{node['name']}" if prefix else node["name"]
     out = [path]
     for c in node.get("children", []):
         out += full_labels(c, path)
     return out
-
-
-def tree_files(root: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
 
 
 # ---------------------------------------------------------------------------

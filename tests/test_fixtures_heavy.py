@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from fixture_files import node_mesh, nodes_of, tree_files
 
 from cli.fixtures import make_fixtures_command
 from partgraph.fixtures import FixtureError, build_preset_shape, generate, write_preset_shape
@@ -18,7 +19,6 @@ from partgraph.fixtures.generate import _obj_text
 from partgraph.fixtures.heavy import HEAVY, PARTNET_LIKE
 from partgraph.fixtures.presets import fast_obj_text
 from partgraph.geometry.distance import bounding_sphere, point_surface_distance, surface_distance
-from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import PartMesh
 from partgraph.io import partnet
 from partgraph.relations.evaluate import score_shape
@@ -26,38 +26,12 @@ from partgraph.relations.evaluate import score_shape
 LABELS = Path(__file__).resolve().parents[1] / "partgraph" / "data" / "after_merging_label_ids"
 
 
-def read_obj(path: Path) -> PartMesh:
-    verts, faces = [], []
-    for line in path.read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            faces.append([int(x) - 1 for x in line.split()[1:4]])
-    return PartMesh(np.array(verts).reshape(-1, 3), np.array(faces, dtype=np.int64).reshape(-1, 3))
-
-
-def nodes_of(folder: Path) -> dict[int, dict]:
-    out, stack = {}, [json.loads((folder / "result_after_merging.json").read_text())[0]]
-    while stack:
-        n = stack.pop()
-        out[n["id"]] = n
-        stack += n.get("children", [])
-    return out
-
-
-def node_mesh(folder: Path, node: dict) -> PartMesh:
-    meshes = [read_obj(folder / "objs" / f"{o}.obj") for o in node["objs"]]
-    return clean_mesh(PartMesh.concatenate(meshes))
-
-
-def tree_files(root: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
-    }
+def nodes_by_id(folder: Path) -> dict[int, dict]:
+    return {n["id"]: n for n in nodes_of(folder)}
 
 
 def triangles(folder: Path) -> int:
-    nodes = nodes_of(folder)
+    nodes = nodes_by_id(folder)
     return len(node_mesh(folder, nodes[0]).faces)
 
 
@@ -136,7 +110,7 @@ def test_heavy_sizes_and_labels(heavy_table):
 
 def test_heavy_near_pairs_are_clear_yes_measured_from_the_files(heavy_table):
     gt = json.loads((heavy_table / "ground_truth.json").read_text())
-    nodes = nodes_of(heavy_table)
+    nodes = nodes_by_id(heavy_table)
     designed = [
         (p, r)
         for p in gt["parents"]
@@ -161,7 +135,7 @@ def test_heavy_near_pairs_are_clear_yes_measured_from_the_files(heavy_table):
 
 def test_heavy_alike_not_symmetric_pairs_are_clear_no(heavy_table):
     gt = json.loads((heavy_table / "ground_truth.json").read_text())
-    nodes = nodes_of(heavy_table)
+    nodes = nodes_by_id(heavy_table)
     alike = [(p, r) for p in gt["parents"] for r in p["alike_not_symmetric"]]
     assert len(alike) == 3  # the short leg against each of the other three
     for parent, rec in alike[:2]:
@@ -181,7 +155,7 @@ def test_heavy_alike_not_symmetric_pairs_are_clear_no(heavy_table):
 
 def test_heavy_adjacency_exact_or_pruned_by_a_true_bound(heavy_table):
     gt = json.loads((heavy_table / "ground_truth.json").read_text())
-    nodes = nodes_of(heavy_table)
+    nodes = nodes_by_id(heavy_table)
     base = next(p for p in gt["parents"] if p["name"] == "regular_leg_base")
     adj = [r for r in base["relations"] if r["type"] == "ADJ"]
     assert {(r["a"], r["b"]) for r in adj} == set(itertools.combinations(base["children"], 2))
@@ -209,7 +183,7 @@ def test_evaluate_scores_a_heavy_shape(heavy_table):
         for r in p["relations"]
         if r["type"] != "ADJ"
     }
-    labels = {n["id"]: n["name"] for n in nodes_of(heavy_table).values()}
+    labels = {n["id"]: n["name"] for n in nodes_by_id(heavy_table).values()}
     same_label = {(pair, t) for pair, t in expected if len({labels[i] for i in pair}) == 1}
     assert sum(counts[t].fn for t in ("REF_SYM", "ROT_SYM", "TRANS_SYM")) == len(same_label)
     assert all(c.fp == 0 and c.tp == 0 for c in counts.values())

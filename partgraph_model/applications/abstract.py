@@ -32,7 +32,8 @@ import numpy as np
 import torch
 
 from partgraph.export import render_preview
-from partgraph.hierarchy import Shape
+from partgraph.geometry.sampling import ZeroAreaError, sample_surface
+from partgraph.hierarchy import PartMesh, Shape
 from partgraph.io.atomic import write_bytes_atomic, write_text_atomic
 from partgraph.io.semantics import hashed_color, label_colors
 from partgraph_model.applications.abstraction_clouds import (
@@ -48,7 +49,7 @@ from partgraph_model.runs.train_abstraction import AbstractionModel
 MIN_POINTS = 16
 """Fewest input points accepted: below this no part structure can be told apart."""
 
-MESH_SUFFIXES = (".obj", ".off", ".stl", ".glb", ".gltf")
+MESH_INPUT_SUFFIXES = (".obj", ".off", ".stl", ".glb", ".gltf")
 TEXT_SUFFIXES = (".xyz", ".txt", ".pts")
 CLOUD_SUFFIXES = (".ply", ".npy", *TEXT_SUFFIXES)
 MESH_SAMPLES = 10_000
@@ -107,10 +108,12 @@ def _read_trimesh(path: Path, samples: int, seed: int) -> np.ndarray:
             else loaded.dump(concatenate=True)
         )
     if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces):
-        if loaded.area <= 0:
-            raise CloudError(f"{path}: the mesh has no surface area to sample")
-        points, _ = trimesh.sample.sample_surface(loaded, samples, seed=seed)
-        return np.asarray(points)
+        # The sampler the dataset's part clouds come from.
+        mesh = PartMesh(np.asarray(loaded.vertices), np.asarray(loaded.faces))
+        try:
+            return sample_surface(mesh, samples, seed)
+        except ZeroAreaError:
+            raise CloudError(f"{path}: the mesh has no surface area to sample") from None
     vertices = getattr(loaded, "vertices", None)
     if vertices is None:
         raise CloudError(f"{path}: holds no points or mesh ({type(loaded).__name__})")
@@ -126,10 +129,10 @@ def read_cloud(
     suffix = path.suffix.lower()
     if not path.is_file():
         raise CloudError(f"{path}: no such file")
-    if suffix not in CLOUD_SUFFIXES + MESH_SUFFIXES:
+    if suffix not in CLOUD_SUFFIXES + MESH_INPUT_SUFFIXES:
         raise CloudError(
             f"{path}: unknown input format {suffix!r}; use a cloud ({', '.join(CLOUD_SUFFIXES)})"
-            f" or a mesh ({', '.join(MESH_SUFFIXES)})"
+            f" or a mesh ({', '.join(MESH_INPUT_SUFFIXES)})"
         )
     try:
         if suffix == ".npy":

@@ -15,7 +15,6 @@ printed as a table and written to ``metrics.json`` (atomically, sorted keys).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -26,7 +25,6 @@ import numpy as np
 
 from partgraph.errors import PartgraphError
 from partgraph.hierarchy import Shape
-from partgraph.io.atomic import write_text_atomic
 from partgraph.io.structurenet import hier_dir
 from partgraph_model.applications.sample import (
     ProgressCallback,
@@ -48,8 +46,6 @@ from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.ops.boxes import unit_cube_samples
 from partgraph_model.parts.registry import geometry_of
 from partgraph_model.runs.device import resolve_device
-
-METRICS_FILE = "metrics.json"
 
 PAPER_BOX_AE_CHAIR = {"E_P": 0.062, "E_H": 0.200, "E_R": 0.246, "E_rc": 0.018, "E_gc": 0.023}
 """StructureNet's box autoencoder on PartNet chairs (paper, table 1), for orientation only:
@@ -216,11 +212,6 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def write_metrics_json(path: str | os.PathLike, result: dict) -> Path:
-    """``metrics.json``: the result with sorted keys, written atomically."""
-    return write_text_atomic(path, json.dumps(result, indent=2, sort_keys=True) + "\n")
-
-
 class EvalError(PartgraphError, ValueError):
     """An evaluation cannot start (no dataset known for the run, empty split...)."""
 
@@ -255,7 +246,7 @@ def evaluate_run(
     and the path written."""
     from partgraph_model.data import load_shapes
     from partgraph_model.runs.checkpoint import load_run_model
-    from partgraph_model.runs.folder import VAE_RUN, find_checkpoint
+    from partgraph_model.runs.folder import VAE_RUN, find_checkpoint, write_eval_metrics
 
     root, clean_default = resolve_dataset(run, dataset)
     clean = clean_default if clean is None else clean
@@ -270,7 +261,4 @@ def evaluate_run(
     settings = EvalSettings(**{**asdict(settings), "device": str(device)})
     result = evaluate(model, shapes, settings, str(find_checkpoint(run, VAE_RUN)), root, progress)
     result["dataset_clean_subset"] = clean
-    if out is None:
-        folder = Path(run) if Path(run).is_dir() else Path(run).parent
-        out = folder / METRICS_FILE
-    return result, write_metrics_json(out, result)
+    return result, write_eval_metrics(run, result, out)

@@ -38,7 +38,6 @@ import torch
 
 from partgraph.hierarchy import Shape
 from partgraph_model.applications.abstraction_clouds import ShapeCloud, nearest_leaf
-from partgraph_model.applications.evaluate import write_metrics_json
 from partgraph_model.data import load_shapes
 from partgraph_model.metrics.chamfer import chamfer_pair
 from partgraph_model.metrics.reconstruction import (
@@ -49,7 +48,7 @@ from partgraph_model.metrics.reconstruction import (
 from partgraph_model.metrics.sampling import sample_box_surface
 from partgraph_model.ops.boxes import unit_cube_samples
 from partgraph_model.runs.device import resolve_device
-from partgraph_model.runs.folder import ABSTRACTION_RUN, find_checkpoint
+from partgraph_model.runs.folder import ABSTRACTION_RUN, find_checkpoint, write_eval_metrics
 from partgraph_model.runs.train_abstraction import (
     AbstractionModel,
     fixed_input,
@@ -58,7 +57,6 @@ from partgraph_model.runs.train_abstraction import (
     load_split,
 )
 
-METRICS_FILE = "metrics.json"
 METHODS = ("full", "partial", "retrieval", "upper_bound")
 
 
@@ -253,7 +251,4 @@ def evaluate_abstraction_run(
         "protocol": protocol(settings, count, depths),
         "methods": methods,
     }
-    if out is None:
-        folder = Path(run) if Path(run).is_dir() else Path(run).parent
-        out = folder / METRICS_FILE
-    return result, write_metrics_json(out, result)
+    return result, write_eval_metrics(run, result, out)

@@ -95,6 +95,11 @@ def metrics_rows(text: str) -> list[dict[str, str]]:
     return list(csv.DictReader(io.StringIO(text)))
 
 
+def numeric_rows(rows: list[dict[str, str]]) -> list[dict]:
+    """Metrics rows as numbers: ``epoch`` an int, every other column a float."""
+    return [{k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()} for row in rows]
+
+
 def write_metrics(path: str | os.PathLike, columns: Sequence[str], rows: list[dict]) -> Path:
     """Write :func:`metrics_text` at ``path``."""
     return write_text_atomic(path, metrics_text(columns, rows))
@@ -104,6 +109,21 @@ def read_metrics(path: str | os.PathLike) -> list[dict[str, str]]:
     """The rows of a metrics CSV file (none when it does not exist)."""
     path = Path(path)
     return metrics_rows(path.read_text()) if path.is_file() else []
+
+
+EVAL_METRICS_FILE = "metrics.json"
+"""What ``partgraph eval`` and ``eval-abstraction`` write, by default in the run folder."""
+
+
+def write_eval_metrics(
+    run: str | os.PathLike, result: dict, out: str | os.PathLike | None = None
+) -> Path:
+    """Write an evaluation ``result`` as indented JSON with sorted keys at ``out``, by
+    default ``metrics.json`` beside the run's checkpoint (``run``: folder or file)."""
+    if out is None:
+        folder = Path(run) if Path(run).is_dir() else Path(run).parent
+        out = folder / EVAL_METRICS_FILE
+    return write_text_atomic(out, json.dumps(result, indent=2, sort_keys=True) + "\n")
 
 
 # ---------------------------------------------------------------------------

@@ -40,6 +40,7 @@ from partgraph_model.runs.device import deterministic_algorithms, resolve_device
 from partgraph_model.runs.folder import (
     VAE_RUN,
     RunError,
+    numeric_rows,
     read_config,
     read_metrics,
     write_config,
@@ -177,10 +178,7 @@ def _formatted(row: dict) -> dict:
 
 def read_epoch_metrics(path: str | Path) -> list[dict]:
     """The rows of a run's ``metrics.csv``, as numbers (none when there is no file)."""
-    return [
-        {k: (int(v) if k == "epoch" else float(v)) for k, v in row.items()}
-        for row in read_metrics(path)
-    ]
+    return numeric_rows(read_metrics(path))
 
 
 def _tensorboard(out: Path):

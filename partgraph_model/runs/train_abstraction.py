@@ -54,6 +54,7 @@ from partgraph_model.runs.folder import (
     load_checkpoint_file,
     metrics_rows,
     metrics_text,
+    numeric_rows,
     read_config,
     save_checkpoint_file,
     write_config,
@@ -358,10 +359,7 @@ def _restore(out: Path, encoder, optimizer, scheduler) -> tuple[int, float, list
         optimizer.load_state_dict(payload["optimizer"])
         scheduler.load_state_dict(payload["scheduler"])
         torch.set_rng_state(payload["torch_rng"])
-        rows = [
-            {k: (int(v) if k == "epoch" else float(v)) for k, v in r.items()}
-            for r in metrics_rows(payload["metrics"])
-        ]
+        rows = numeric_rows(metrics_rows(payload["metrics"]))
         return int(payload["epoch"]), float(payload["best"]), rows
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{out}: bad abstraction checkpoint state: {exc}") from None

@@ -1,0 +1,44 @@
+"""Independent readers of generated PartNet-format fixture folders, shared by the
+fixture tests (not the generator's own code, so the tests check what it wrote)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from partgraph.geometry.mesh import clean_mesh
+from partgraph.hierarchy import PartMesh
+
+
+def read_obj(path: Path) -> PartMesh:
+    verts, faces = [], []
+    for line in path.read_text().splitlines():
+        if line.startswith("v "):
+            verts.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            faces.append([int(x) - 1 for x in line.split()[1:4]])
+    return PartMesh(np.array(verts).reshape(-1, 3), np.array(faces, dtype=np.int64).reshape(-1, 3))
+
+
+def nodes_of(folder: Path) -> list[dict]:
+    """The nodes of ``result_after_merging.json`` in preorder."""
+    tree = json.loads((folder / "result_after_merging.json").read_text())
+    out, stack = [], [tree[0]]
+    while stack:
+        n = stack.pop()
+        out.append(n)
+        stack += reversed(n.get("children", []))
+    return out
+
+
+def node_mesh(folder: Path, node: dict) -> PartMesh:
+    meshes = [read_obj(folder / "objs" / f"{o}.obj") for o in node["objs"]]
+    return clean_mesh(PartMesh.concatenate(meshes))
+
+
+def tree_files(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
