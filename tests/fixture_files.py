@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from partgraph.fixtures import primitives as P
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import PartMesh
 
@@ -42,3 +43,13 @@ def tree_files(root: Path) -> dict[str, bytes]:
     return {
         str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
     }
+
+
+def edge_matrix(rel: dict) -> np.ndarray:
+    """The 4 x 4 transform of a ground-truth symmetry edge, rebuilt from its params."""
+    p = rel["params"]
+    if rel["type"] == "REF_SYM":
+        return P.reflection(p[3:6], p[0:3])
+    if rel["type"] == "TRANS_SYM":
+        return P.translation(p)
+    return P.rotation(p[3:6], p[6], p[0:3])

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from fixture_files import node_mesh, nodes_of, read_obj, tree_files
+from fixture_files import edge_matrix, node_mesh, nodes_of, read_obj, tree_files
 
 from cli.fixtures import make_fixtures_command
 from partgraph.fixtures import (
@@ -175,15 +175,6 @@ def test_project_reader_reads_every_committed_shape():
 # ground truth against the meshes
 
 
-def _matrix(rel: dict) -> np.ndarray:
-    p = rel["params"]
-    if rel["type"] == "REF_SYM":
-        return P.reflection(p[3:6], p[0:3])
-    if rel["type"] == "TRANS_SYM":
-        return P.translation(p)
-    return P.rotation(p[3:6], p[6], p[0:3])
-
-
 @pytest.mark.parametrize("folder", SHAPES, ids=lambda p: p.name)
 def test_ground_truth_matches_meshes(folder):
     gt = json.loads((folder / "ground_truth.json").read_text())
@@ -216,7 +207,7 @@ def test_ground_truth_matches_meshes(folder):
             if rel["type"] == "ADJ":
                 continue
             assert rel["by_construction"] is True and rel["a"] < rel["b"]
-            m = _matrix(rel)
+            m = edge_matrix(rel)
             queries.setdefault(rel["b"], []).append(P.apply(m, meshes[rel["a"]].vertices))
             inverse = np.linalg.inv(m)
             queries.setdefault(rel["a"], []).append(P.apply(inverse, meshes[rel["b"]].vertices))

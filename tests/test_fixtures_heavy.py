@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from fixture_files import node_mesh, nodes_of, tree_files
+from fixture_files import edge_matrix, node_mesh, nodes_of, tree_files
 
 from cli.fixtures import make_fixtures_command
 from partgraph.fixtures import FixtureError, build_preset_shape, generate, write_preset_shape
@@ -39,15 +39,6 @@ def dense_points(mesh: PartMesh) -> np.ndarray:
     tri = mesh.vertices[mesh.faces]
     mids = 0.5 * (tri + np.roll(tri, -1, axis=1))
     return np.concatenate([mesh.vertices, tri.mean(axis=1), mids.reshape(-1, 3)])
-
-
-def matrix(rel: dict) -> np.ndarray:
-    p = rel["params"]
-    if rel["type"] == "REF_SYM":
-        return P.reflection(p[3:6], p[0:3])
-    if rel["type"] == "TRANS_SYM":
-        return P.translation(p)
-    return P.rotation(p[3:6], p[6], p[0:3])
 
 
 def hausdorff(a: PartMesh, b: PartMesh, m: np.ndarray) -> float:
@@ -124,7 +115,7 @@ def test_heavy_near_pairs_are_clear_yes_measured_from_the_files(heavy_table):
         ra, rb = bounding_sphere(a.vertices)[1], bounding_sphere(b.vertices)[1]
         thr = 0.05 * (ra + rb) / 2
         assert rel["threshold"] == pytest.approx(thr, rel=1e-9)
-        err = hausdorff(a, b, matrix(rel))
+        err = hausdorff(a, b, edge_matrix(rel))
         assert err == pytest.approx(rel["error"], abs=1e-5)
         assert 0 < err <= 0.7 * thr and rel["ratio"] <= 0.7
         # The real-data case: surface areas more than 20% apart, the rule accepts.
