@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from partgraph.geometry.distance import bounding_sphere
+from partgraph.geometry.distance import bounding_sphere, faces_near_box
 from partgraph.hierarchy import PartMesh
 from partgraph.relations.adjacency import (
     adjacency_distance,
+    distance_below,
     exact_distance,
     sphere_gap,
 )
@@ -100,3 +101,43 @@ def test_part_without_geometry_gets_no_edges():
     empty = PartMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
     edges = detect_sibling_relations([SEAT, empty, _leg(0.0)], ["seat", "x", "leg"])
     assert {(e.part_a, e.part_b) for e in edges} == {(0, 2)}
+
+
+def _sphere(radius: float, centre, subdivisions: int = 3) -> PartMesh:
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    mesh.apply_translation(centre)
+    return PartMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cropped_exact_query_gives_the_full_query_distance_below_the_threshold(seed):
+    """The exact query runs only on triangles near the other part's box; whenever the
+    full distance is below the threshold it must be the very same number, and above
+    it the pair must be rejected (spheres and boxes, touching, near, crossing, far)."""
+    rng = np.random.default_rng(seed)
+    big = _sphere(0.5, [0.0, 0.0, 0.0])
+    for _ in range(8):
+        radius = rng.uniform(0.05, 0.3)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        gap = rng.choice([-0.6, -0.05, 0.0, 0.3, 0.9, 2.0]) * 0.05 * (0.5 + radius) / 2
+        small = _sphere(radius, direction * (0.5 + radius + gap), subdivisions=2)
+        a, b = prepare_part(big), prepare_part(small)
+        threshold = pair_threshold(a, b)
+        full = exact_distance(a, b)
+        below = distance_below(a, b, threshold)
+        if full < threshold:
+            assert below == full
+        else:
+            assert below is None
+
+
+def test_cropped_query_builds_a_small_hierarchy_for_a_small_contact():
+    """A leg touching a finely tessellated seat: only the seat triangles near the
+    leg's box enter the exact query (the seat's whole hierarchy is never built)."""
+    seat = prepare_part(_sphere(0.5, [0.0, 0.0, 0.0], subdivisions=5))
+    leg = prepare_part(_box([0.02, 0.4, 0.02], [0.0, -0.7, 0.0]))
+    near = faces_near_box(seat.mesh, leg.box, pair_threshold(seat, leg))
+    assert 0 < near.sum() < len(seat.mesh.faces) / 50
+    assert distance_below(seat, leg, pair_threshold(seat, leg)) == pytest.approx(0.0, abs=1e-9)
+    assert seat._bvh is None

@@ -12,11 +12,14 @@ from partgraph.geometry.distance import (
     DegenerateMeshError,
     bounding_sphere,
     closest_points,
+    faces_near_box,
     pairwise_surface_distances,
     point_surface_distance,
+    point_triangle_distance,
     surface_distance,
 )
-from partgraph.hierarchy import PartMesh
+from partgraph.geometry.rotation import quaternion_to_matrix
+from partgraph.hierarchy import Box, PartMesh
 
 # ---------------------------------------------------------------------------
 # Brute-force references (independent of the code under test)
@@ -318,3 +321,32 @@ def test_box_gap_is_a_lower_bound_and_exact_for_face_separated_boxes(seed):
     moved = Box(np.array([3.0, 0.2, 0.0]), np.ones(3), np.eye(3))
     assert box_gap(axis_box, moved) == pytest.approx(2.0)
     assert box_gap(axis_box, axis_box) == 0.0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_faces_near_box_keeps_every_triangle_within_the_margin(seed):
+    """Soundness against brute force: a triangle that comes within the margin of any
+    point of the solid box (dense samples of the box, corners included) is kept."""
+    rng = np.random.default_rng(seed)
+    quat = rng.normal(size=4)
+    rotation = quaternion_to_matrix(quat / np.linalg.norm(quat))
+    box = Box(
+        center=rng.normal(size=3) * 0.1, size=rng.uniform(0.1, 0.5, size=3), rotation=rotation
+    )
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    # The sphere's surface passes near the box, so some triangles are near it and most not.
+    direction = rng.normal(size=3)
+    mesh.apply_translation(box.center + direction / np.linalg.norm(direction) * 0.6)
+    part = PartMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    margin = 0.05
+    kept = faces_near_box(part, box, margin)
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 9)] * 3), -1).reshape(-1, 3)
+    inside = box.center + (grid * box.size) @ rotation.T
+    triangles = part.vertices[part.faces]
+    dropped = np.flatnonzero(~kept)
+    # The dropped triangles nearest the box are the ones a wrong test would drop.
+    nearest = dropped[np.argsort(np.linalg.norm(triangles[dropped].mean(1) - box.center, axis=1))]
+    for index in nearest[:150]:
+        tri = np.repeat(triangles[index][None], len(inside), axis=0)
+        assert point_triangle_distance(inside, tri).min() > margin
+    assert 0 < kept.sum() < len(kept)

@@ -24,9 +24,10 @@ import numpy as np
 
 from partgraph.dataset.config import RECORDS_DIR, ShapeTask
 from partgraph.geometry.hull import hull_points
+from partgraph.geometry.mesh import clean_subtree_meshes
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.sampling import sample_shape
-from partgraph.hierarchy import Box, Part, Shape
+from partgraph.hierarchy import Box, Part, PartMesh, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
 from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
@@ -74,12 +75,13 @@ def _node_name(part: Part) -> str:
     return f"{part.partnet_id} ({part.full_label})"
 
 
-def box_stage(shape: Shape) -> None:
+def box_stage(shape: Shape) -> dict[int, np.ndarray]:
     """Fit ``part.box``: the minimum-volume box of every vertex in the part's subtree.
 
     A box depends on the subtree's convex hull only, so a parent is fitted on the
     hull points of its own mesh and its children's hulls (children first), never
-    on every vertex below it."""
+    on every vertex below it. Returns those hulls, part id -> (H, 3) hull vertices,
+    for the relation stage (a part's bounding sphere and hull measures)."""
     # A parent whose only child holds all its geometry (PartNet's chains such as
     # chair_back/back_surface/back_single_surface) has the very same hull: fit it once.
     fitted: dict[bytes, Box] = {}
@@ -99,18 +101,26 @@ def box_stage(shape: Shape) -> None:
             except ValueError as exc:
                 raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
         part.box = fitted[key]
+    return hulls
 
 
-def sample_stage(shape: Shape, count: int, seed: int) -> None:
-    """Set ``part.points`` (count, 3): area-uniform samples of each part's subtree surface."""
-    points = np.asarray(sample_shape(shape, count, seed))
+def sample_stage(shape: Shape, count: int, seed: int) -> list[PartMesh]:
+    """Set ``part.points`` (count, 3): area-uniform samples of each part's subtree
+    surface. Returns the cleaned subtree meshes (by part id) for the relation stage."""
+    meshes = clean_subtree_meshes(shape)
+    points = np.asarray(sample_shape(shape, count, seed, meshes))
     for part in shape.parts():
         part.points = points[part.id]
+    return meshes
 
 
-def relations_stage(shape: Shape, task: ShapeTask) -> None:
-    """Set ``part.edges`` on every parent: relations between its children."""
-    annotate_relations(shape, RelationConfig(adj_ratio=task.adj_ratio, sym_ratio=task.sym_ratio))
+def relations_stage(
+    shape: Shape, task: ShapeTask, meshes: list[PartMesh], hulls: dict[int, np.ndarray]
+) -> None:
+    """Set ``part.edges`` on every parent: relations between its children, reusing the
+    sample stage's cleaned meshes and the box stage's hulls."""
+    config = RelationConfig(adj_ratio=task.adj_ratio, sym_ratio=task.sym_ratio)
+    annotate_relations(shape, config, meshes, hulls)
 
 
 def _clock() -> tuple[float, float]:
@@ -220,11 +230,11 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
         record["notes"] = list(shape.notes)
         record["nodes"] = len(shape.parts())
         stage = "box"
-        run("box", lambda: box_stage(shape))
+        hulls = run("box", lambda: box_stage(shape))
         stage = "sample"
-        run("sample", lambda: sample_stage(shape, task.points, task.seed))
+        meshes = run("sample", lambda: sample_stage(shape, task.points, task.seed))
         stage = "relations"
-        run("relations", lambda: relations_stage(shape, task))
+        run("relations", lambda: relations_stage(shape, task, meshes, hulls))
         stage = "write"
         run("write", lambda: write_stage(shape, task.out, record))
     except ImportError:

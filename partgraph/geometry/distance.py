@@ -172,6 +172,27 @@ def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
 # Oriented boxes
 
 
+def faces_near_box(mesh: PartMesh, box: Box, margin: float) -> np.ndarray:
+    """(F,) bool: the triangles of ``mesh`` that may come within ``margin`` (shape units)
+    of the solid ``box``; every triangle that does is kept (sound, not tight).
+
+    A point within ``margin`` of the box lies in the box grown by ``margin`` along
+    each of its axes, so a triangle whose bounding box in the box's frame misses
+    that grown box is farther than ``margin`` from everything inside the box."""
+    local = (mesh.vertices - np.asarray(box.center)) @ np.asarray(box.rotation)
+    half = np.asarray(box.size) / 2.0
+    # Relative slack: the box was fitted in floating point.
+    reach = (half + margin) * (1.0 + 1e-9) + 1e-12 * (float(half.max()) + margin)
+    # Outcodes (Cohen-Sutherland): one bit per side of the grown box a vertex is beyond;
+    # a triangle whose three vertices share a bit lies wholly beyond that side.
+    bits = np.array([1, 2, 4], dtype=np.uint8)
+    codes = ((local < -reach) * bits).sum(axis=1, dtype=np.uint8) | (
+        (local > reach) * (bits << 3)
+    ).sum(axis=1, dtype=np.uint8)
+    corner = codes[mesh.faces]
+    return (corner[:, 0] & corner[:, 1] & corner[:, 2]) == 0
+
+
 def box_gap(box_a: Box, box_b: Box) -> float:
     """Lower bound (shape units) of the distance between two oriented boxes, so of any
     two surfaces inside them: the largest gap between the boxes' projections onto the
@@ -271,7 +292,7 @@ def _small_ball(support: list[Vec], new: Vec) -> tuple[list[Vec], Vec, float]:
     return best
 
 
-def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+def bounding_sphere(points: np.ndarray, on_hull: bool = False) -> tuple[np.ndarray, float]:
     """Exact minimal enclosing sphere of ``points`` (N, 3): centre (3,), radius.
 
     This radius is the project's **bounding-sphere radius** of a part (see the
@@ -279,14 +300,16 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     support set of at most 4 points, repeatedly adds the farthest point and
     re-solves the small problem exactly, so the radius grows strictly until every
     point is inside (to 1e-12 of the point-set scale). Degenerate input (one point,
-    collinear, flat) is fine; an empty array raises ValueError.
+    collinear, flat) is fine; an empty array raises ValueError. ``on_hull``: the
+    points are already a hull's vertices (:func:`~partgraph.geometry.hull.hull_points`),
+    so the hull is not computed again.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         raise ValueError("bounding_sphere of an empty point set")
     if not np.all(np.isfinite(pts)):
         raise ValueError("bounding_sphere: points must be finite")
-    candidates = hull_points(pts)  # only hull vertices can lie on the sphere
+    candidates = pts if on_hull else hull_points(pts)  # only hull vertices can be on it
     scale = float(np.ptp(candidates, axis=0).max()) or 1.0
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.

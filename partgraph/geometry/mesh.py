@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from partgraph.hierarchy import PartMesh
+from partgraph.hierarchy import PartMesh, Shape
 
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -91,3 +91,10 @@ def clean_mesh(mesh: PartMesh) -> PartMesh:
 def surface_area(mesh: PartMesh) -> float:
     """Total triangle area of ``mesh``."""
     return float(triangle_areas(mesh.vertices, mesh.faces).sum()) if len(mesh.faces) else 0.0
+
+
+def clean_subtree_meshes(shape: Shape) -> list[PartMesh]:
+    """The cleaned subtree mesh (:func:`clean_mesh` of ``part.subtree_mesh()``) of every
+    node, indexed by part id: made once a shape and shared by the sampling and
+    relation stages, which would otherwise each clean every subtree again."""
+    return [clean_mesh(part.subtree_mesh()) for part in shape.parts()]

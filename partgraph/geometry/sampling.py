@@ -15,6 +15,8 @@ Points are float64, in shape units.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from partgraph.errors import PartgraphError
@@ -71,12 +73,16 @@ def sample_surface(
     return points, normals
 
 
-def sample_shape(shape: Shape, count: int = 1000, seed: int = 0) -> np.ndarray:
+def sample_shape(
+    shape: Shape, count: int = 1000, seed: int = 0, meshes: Sequence[PartMesh] | None = None
+) -> np.ndarray:
     """(N_nodes, count, 3) samples of every node in preorder id order; a node's
     samples come from the union of its subtree's meshes (an internal node covers
     its descendants' surfaces and any geometry of its own).
 
-    Node ``i`` uses ``numpy.random.default_rng([seed, i])``. Raises ValueError
+    Node ``i`` uses ``numpy.random.default_rng([seed, i])``; ``meshes`` optionally
+    gives each node's (cleaned) subtree mesh by part id
+    (:func:`~partgraph.geometry.mesh.clean_subtree_meshes`). Raises ValueError
     naming the shape and part when a node has no surface.
     """
     if seed < 0:
@@ -85,9 +91,8 @@ def sample_shape(shape: Shape, count: int = 1000, seed: int = 0) -> np.ndarray:
     out = np.empty((len(parts), count, 3))
     for part in parts:
         try:
-            out[part.id] = sample_surface(
-                part.subtree_mesh(), count, np.random.default_rng([seed, part.id])
-            )
+            mesh = meshes[part.id] if meshes is not None else part.subtree_mesh()
+            out[part.id] = sample_surface(mesh, count, np.random.default_rng([seed, part.id]))
         except ZeroAreaError as error:
             raise ZeroAreaError(
                 f"shape {shape.name}, part {part.id} ({part.full_label}): {error}"

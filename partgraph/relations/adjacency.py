@@ -6,7 +6,9 @@ bounding-sphere radius (:func:`partgraph.geometry.distance.bounding_sphere`).
 Distances are exact (FCL triangle-triangle) and 0 for touching or crossing
 parts. Pairs whose bounding spheres or boxes are already farther apart than the
 threshold are decided without the exact query (both gaps are lower bounds of the
-distance), so the exact query, and the part's BVH, is paid only for near pairs.
+distance). For a near pair the exact query runs on the triangles of each part
+that lie near the other's box only (:func:`distance_below`), so its hierarchies
+cost what the contact region costs, not what the parts cost.
 """
 
 from __future__ import annotations
@@ -29,9 +31,22 @@ def exact_distance(a: PartGeometry, b: PartGeometry) -> float:
     return bvh_distance(a.bvh(), b.bvh())[0]
 
 
+def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:
+    """The exact surface distance when it is below ``threshold``, else None.
+
+    Only triangles within ``threshold`` of the other part's box can be closer than
+    ``threshold`` to its surface (which lies inside that box), so the exact query
+    runs on those alone: the same minimum whenever it is below the threshold."""
+    near_a = a.bvh_near(b.box, threshold)
+    near_b = b.bvh_near(a.box, threshold) if near_a is not None else None
+    if near_a is None or near_b is None:
+        return None
+    distance = bvh_distance(near_a, near_b)[0]
+    return distance if distance < threshold else None
+
+
 def adjacency_distance(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:
     """The exact distance when it is below ``threshold``, else None (not adjacent)."""
     if sphere_gap(a, b) >= threshold or box_gap(a.box, b.box) >= threshold:
         return None
-    distance = exact_distance(a, b)
-    return distance if distance < threshold else None
+    return distance_below(a, b, threshold)

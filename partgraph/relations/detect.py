@@ -22,6 +22,7 @@ output is deterministic. Children without geometry get no edges.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -143,10 +144,17 @@ def detect_sibling_relations(
     return detect_from_geometry(parts, labels, config)
 
 
-def annotate_relations(shape: Shape, config: RelationConfig | None = None) -> None:
+def annotate_relations(
+    shape: Shape,
+    config: RelationConfig | None = None,
+    meshes: Sequence[PartMesh] | None = None,
+    hulls: Mapping[int, np.ndarray] | None = None,
+) -> None:
     """Set ``part.edges`` on every part of ``shape`` (empty on leaves and on parents
     with fewer than two children with geometry), from the children's subtree
-    meshes. Boxes already on the children are reused. Deterministic."""
+    meshes. Boxes already on the children are reused, and so are the cleaned
+    subtree ``meshes`` (by part id, :func:`~partgraph.geometry.mesh.clean_subtree_meshes`)
+    and the subtree ``hulls`` (part id -> hull vertices) when given. Deterministic."""
     config = config or RelationConfig()
     for parent in shape.parts():
         if len(parent.children) < 2:
@@ -155,9 +163,9 @@ def annotate_relations(shape: Shape, config: RelationConfig | None = None) -> No
         parts = []
         for child in parent.children:
             try:
-                parts.append(
-                    prepare_part(child.subtree_mesh(), config.samples, config.seed, child.box)
-                )
+                mesh = meshes[child.id] if meshes is not None else child.subtree_mesh()
+                hull = hulls.get(child.id) if hulls is not None else None
+                parts.append(prepare_part(mesh, config.samples, config.seed, child.box, hull))
             except ValueError as exc:
                 raise RelationError(
                     f"shape {shape.name}, part {child.id} ({child.full_label}): {exc}"

@@ -18,9 +18,14 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from partgraph.geometry.distance import bounding_sphere, mesh_bvh
+from partgraph.geometry.distance import bounding_sphere, faces_near_box, mesh_bvh
 from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
-from partgraph.geometry.mesh import clean_mesh, triangle_areas, unique_rows
+from partgraph.geometry.mesh import (
+    clean_mesh,
+    remove_unreferenced_vertices,
+    triangle_areas,
+    unique_rows,
+)
 from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.rotation import principal_frame
 from partgraph.geometry.sampling import sample_surface
@@ -61,13 +66,18 @@ class PartGeometry:
     """
 
     def __init__(
-        self, mesh: PartMesh, samples: int = 256, seed: int = 0, box: Box | None = None
+        self,
+        mesh: PartMesh,
+        samples: int = 256,
+        seed: int = 0,
+        box: Box | None = None,
+        hull: np.ndarray | None = None,
     ) -> None:
         self.mesh = mesh
         self.area, self.centroid, self._covariance = surface_moments(mesh)
         # One hull a part: the sphere and the hull measures depend on it only.
-        self._hull_points = hull_points(mesh.vertices)
-        center, radius = bounding_sphere(self._hull_points)
+        self._hull_points = hull_points(mesh.vertices) if hull is None else hull
+        center, radius = bounding_sphere(self._hull_points, on_hull=True)
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
         self._box = box
@@ -161,6 +171,20 @@ class PartGeometry:
             self._bvh = mesh_bvh(self.mesh)
         return self._bvh
 
+    def bvh_near(self, box: Box, margin: float):
+        """FCL collision object of only the triangles that may lie within ``margin`` of
+        ``box`` (:func:`~partgraph.geometry.distance.faces_near_box`), or None when no
+        triangle does. A hierarchy of a few triangles near a sibling costs far less
+        than one of the whole part; the whole part's is built once and reused."""
+        near = faces_near_box(self.mesh, box, margin)
+        if near.all():
+            return self.bvh()
+        if not near.any():
+            return None
+        return mesh_bvh(
+            remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[near]))
+        )
+
 
 def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
     """Threshold (shape units) of a sibling pair for both relation rules: ``ratio`` x
@@ -170,17 +194,22 @@ def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> flo
 
 
 def prepare_part(
-    mesh: PartMesh, samples: int = 256, seed: int = 0, box: Box | None = None
+    mesh: PartMesh,
+    samples: int = 256,
+    seed: int = 0,
+    box: Box | None = None,
+    hull: np.ndarray | None = None,
 ) -> PartGeometry | None:
     """Cleaned mesh and cached geometry of one part, or None for a part without area.
 
-    ``box`` is the part's fitted box when the caller already has it (the dataset
-    pipeline does); otherwise it is fitted when first needed. ``samples`` surface
-    samples with normals are drawn with ``seed`` when first needed.
+    ``box`` is the part's fitted box and ``hull`` (H, 3) its vertices' convex hull
+    vertices (:func:`~partgraph.geometry.hull.hull_points`) when the caller already
+    has them (the dataset pipeline does); otherwise they are computed here.
+    ``samples`` surface samples with normals are drawn with ``seed`` when first needed.
     """
     cleaned = clean_mesh(mesh)
     if cleaned.is_empty or not np.all(np.isfinite(cleaned.vertices)):
         return None
     if triangle_areas(cleaned.vertices, cleaned.faces).sum() <= 0:
         return None
-    return PartGeometry(cleaned, samples, seed, box)
+    return PartGeometry(cleaned, samples, seed, box, hull)
