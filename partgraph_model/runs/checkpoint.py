@@ -37,17 +37,21 @@ def save_checkpoint(
     scheduler: Any | None = None,
     epoch: int = 0,
     state: dict | None = None,
+    rng_cuda: list[torch.Tensor] | None = None,
 ) -> Path:
     """Write ``path`` atomically. ``epoch``: the number of epochs completed; ``state``:
     JSON-serialisable training state (best validation loss, ...). The torch RNG states
-    are saved so a resumed run draws the same numbers as an uninterrupted one."""
+    are saved so a resumed run draws the same numbers as an uninterrupted one;
+    ``rng_cuda``: the CUDA states to save (default: every device's)."""
+    if rng_cuda is None:
+        rng_cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []
     payload = {
         "config": model.config.to_json(),
         "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "epoch": int(epoch),
         "state": json.dumps(state or {}, sort_keys=True),
         "rng_cpu": torch.get_rng_state(),
-        "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "rng_cuda": rng_cuda,
     }
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import Tensor
 
 from partgraph.io.semantics import Semantics
 from partgraph_model.data import ShapeDataset, find_semantics
@@ -36,7 +37,14 @@ from partgraph_model.runs.checkpoint import (
     restore_rng,
     save_checkpoint,
 )
-from partgraph_model.runs.device import deterministic_algorithms, resolve_device
+from partgraph_model.runs.device import deterministic_algorithms
+from partgraph_model.runs.distributed import (
+    SINGLE_PROCESS,
+    Ranks,
+    cuda_rng_states,
+    process_group,
+    rank_device,
+)
 from partgraph_model.runs.folder import (
     VAE_RUN,
     RunError,
@@ -136,31 +144,54 @@ def run_epoch(
     optimizer: torch.optim.Optimizer | None = None,
     order: list[int] | None = None,
     progress: Callable | None = None,
+    ranks: Ranks = SINGLE_PROCESS,
 ) -> dict[str, float]:
     """Train (with ``optimizer``) or evaluate (without: z = mu, no gradients) over
-    ``data`` in batches; returns the shape-weighted mean of every term and ``total``."""
+    ``data`` in global batches of ``batch_size`` (each rank takes its slice,
+    :mod:`~partgraph_model.runs.distributed`); returns the shape-weighted mean of every
+    term and ``total`` over all of ``data``."""
     order = list(range(len(data))) if order is None else order
     sums = {name: 0.0 for name in ("total", *LOSS_NAMES)}
     train = optimizer is not None
     model.train(train)
     for start in range(0, len(order), batch_size):
-        batch = data.batch(order[start : start + batch_size]).to(device)
-        with torch.set_grad_enabled(train):
-            eps = None if train else torch.zeros(batch.num_shapes, model.config.latent)
-            losses = model.losses(batch, None if eps is None else eps.to(device))
-            total = weights.total(losses)
-            if train:
-                optimizer.zero_grad(set_to_none=True)
-                total.backward()
-                optimizer.step()
-        n = batch.num_shapes
-        sums["total"] += float(total.detach()) * n
-        for name in LOSS_NAMES:
-            sums[name] += float(losses[name].detach().mean()) * n
-        if progress is not None:
-            terms = {k: float(v.detach().mean()) for k, v in losses.items()}
-            progress(n, float(total.detach()), terms)
-    return _mean_terms(sums, len(order))
+        chunk = order[start : start + batch_size]
+        lo, hi = ranks.bounds(len(chunk))
+        eps = _latent_noise(model, len(chunk), train, device)
+        if train:
+            optimizer.zero_grad(set_to_none=True)
+        if hi > lo:
+            batch = data.batch(chunk[lo:hi]).to(device)
+            with torch.set_grad_enabled(train):
+                losses = model.losses(batch, None if eps is None else eps[lo:hi])
+                total = weights.total(losses)
+                if train:
+                    total.backward()
+            n = batch.num_shapes
+            sums["total"] += float(total.detach()) * n
+            for name in LOSS_NAMES:
+                sums[name] += float(losses[name].detach().mean()) * n
+            if progress is not None:
+                terms = {k: float(v.detach().mean()) for k, v in losses.items()}
+                progress(len(chunk), float(total.detach()), terms)  # shapes of all ranks
+        if train:
+            ranks.sum_gradients(model.parameters(), (hi - lo) / len(chunk))
+            optimizer.step()
+    return _mean_terms(dict(zip(sums, ranks.sum(list(sums.values())), strict=True)), len(order))
+
+
+def _latent_noise(
+    model: StructureNetVAE, count: int, train: bool, device: torch.device
+) -> Tensor | None:
+    """The reparameterisation noise (count, Z) of a global batch: drawn from the torch RNG
+    when training a VAE (every rank draws all of it, so the RNG state and each shape's
+    noise do not depend on the rank count), zeros when evaluating, None for an
+    autoencoder (z = mu)."""
+    if not train:
+        return torch.zeros(count, model.config.latent).to(device)
+    if not model.config.variational:
+        return None
+    return torch.randn(count, model.config.latent, device=device)
 
 
 # ---------------------------------------------------------------------------
@@ -271,15 +302,32 @@ def train(
     The dataset is read and checked before anything is written (DatasetError on unknown
     labels, too many children, missing boxes or an empty split). Torch runs with its
     deterministic kernels (:func:`~partgraph_model.runs.device.deterministic_algorithms`),
-    so the same seed gives the same weights."""
+    so the same seed gives the same weights.
+
+    Under torchrun the ranks train one model on slices of each global batch
+    (:mod:`~partgraph_model.runs.distributed`); only rank 0 logs and writes."""
     with deterministic_algorithms():
-        return _train(_resolved(cfg, resume), resume, progress, log)
+        cfg = _resolved(cfg, resume)
+        device = rank_device(cfg.device)
+        with process_group(device) as ranks:
+            log = ranks.quiet(log) or _ignore
+            return _train(cfg, resume, progress and ranks.main, log, device, ranks)
 
 
-def _train(cfg: TrainConfig, resume: bool, progress: bool, log: Callable[[str], None]) -> dict:
+def _ignore(_: str) -> None:
+    pass
+
+
+def _train(
+    cfg: TrainConfig,
+    resume: bool,
+    progress: bool,
+    log: Callable[[str], None],
+    device: torch.device,
+    ranks: Ranks,
+) -> dict:
     out = Path(cfg.out)
     weights = cfg.loss_weights()
-    device = resolve_device(cfg.device)
     semantics = find_semantics(cfg.dataset, cfg.category)
     train_data = ShapeDataset.from_split(
         cfg.dataset, cfg.category, "train", semantics, cfg.clean_subset
@@ -300,12 +348,14 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool, log: Callable[[str], 
         "val_shapes": len(val_data),
         "device": str(device),
     }
-    _write_config(cfg, run.model, info)
-    writer = _tensorboard(out)
+    writer = None
+    if ranks.main:
+        _write_config(cfg, run.model, info)
+        writer = _tensorboard(out)
     if writer is None and run.epoch == 0:
         log("tensorboard is not installed: metrics go to metrics.csv only")
     for epoch in range(run.epoch, cfg.epochs):
-        _train_one_epoch(cfg, run, train_data, val_data, weights, device, progress, writer)
+        _train_one_epoch(cfg, run, (train_data, val_data), weights, device, ranks, progress, writer)
         log(
             f"epoch {epoch + 1}: train {run.rows[-1]['train_total']:.4f}"
             f"  val {run.rows[-1]['val_total']:.4f}" + ("  (best)" if run.improved else "")
@@ -315,45 +365,51 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool, log: Callable[[str], 
     return {"epochs": max(run.epoch, cfg.epochs), "best_val": run.best, "rows": run.rows}
 
 
-def _train_one_epoch(cfg, run, train_data, val_data, weights, device, progress, writer) -> None:
-    """Epoch ``run.epoch + 1``: train, step the scheduler, validate, then write the metrics
-    row and the checkpoints (``best`` when validation improved)."""
+def _train_one_epoch(cfg, run, data, weights, device, ranks, progress, writer) -> None:
+    """Epoch ``run.epoch + 1`` over ``data`` (train, val): train, step the scheduler,
+    validate, then (rank 0) write the metrics row and the checkpoints (``best`` when
+    validation improved)."""
     epoch, model, optimizer = run.epoch, run.model, run.optimizer
+    train_data, val_data = data
     began = time.perf_counter()
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
     order = torch.randperm(len(train_data), generator=generator).tolist()
     bar = _progress_bar(progress, len(order), f"epoch {epoch + 1}/{cfg.epochs}")
     lr = optimizer.param_groups[0]["lr"]
     train_terms = run_epoch(
-        model, train_data, weights, cfg.batch_size, device, optimizer, order, bar
+        model, train_data, weights, cfg.batch_size, device, optimizer, order, bar, ranks
     )
     if bar is not None:
         bar.close()
     run.scheduler.step()
-    val_terms = run_epoch(model, val_data, weights, cfg.batch_size, device)
+    val_terms = run_epoch(model, val_data, weights, cfg.batch_size, device, ranks=ranks)
     row = {"epoch": epoch + 1, "lr": lr, "seconds": time.perf_counter() - began}
     row.update({f"train_{k}": v for k, v in train_terms.items()})
     row.update({f"val_{k}": v for k, v in val_terms.items()})
     run.rows.append(row)
-    write_metrics(
-        Path(cfg.out) / VAE_RUN.metrics, metrics_columns(), [_formatted(r) for r in run.rows]
-    )
-    if writer is not None:
-        for key, value in row.items():
-            if key != "epoch":
-                writer.add_scalar(key.replace("_", "/", 1), value, epoch + 1)
-        writer.flush()
     run.improved = val_terms["total"] < run.best
     run.best = min(run.best, val_terms["total"])
     run.epoch = epoch + 1
-    state = {"best_val": run.best, "train": train_terms, "val": val_terms}
-    out = Path(cfg.out)
+    if ranks.main:
+        state = {"best_val": run.best, "train": train_terms, "val": val_terms}
+        _write_epoch(cfg, run, state, writer, cuda_rng_states(ranks, device))
+
+
+def _write_epoch(cfg, run, state: dict, writer, rng_cuda: list) -> None:
+    """The metrics row of the epoch just done, and its checkpoints."""
+    out, row = Path(cfg.out), run.rows[-1]
+    write_metrics(out / VAE_RUN.metrics, metrics_columns(), [_formatted(r) for r in run.rows])
+    if writer is not None:
+        for key, value in row.items():
+            if key != "epoch":
+                writer.add_scalar(key.replace("_", "/", 1), value, run.epoch)
+        writer.flush()
     save_checkpoint(
-        out / VAE_RUN.last, model, optimizer=optimizer, scheduler=run.scheduler,
-        epoch=run.epoch, state=state,
+        out / VAE_RUN.last, run.model, optimizer=run.optimizer, scheduler=run.scheduler,
+        epoch=run.epoch, state=state, rng_cuda=rng_cuda,
     )  # fmt: skip
     if run.improved:
-        save_checkpoint(out / VAE_RUN.best, model, epoch=run.epoch, state=state)
+        save_checkpoint(out / VAE_RUN.best, run.model, epoch=run.epoch, state=state)
 
 
 def _progress_bar(enabled: bool, total: int, desc: str):
