@@ -11,8 +11,8 @@ CPU) and:
   is the global batch); rank r takes the contiguous slice :meth:`Ranks.bounds` of each
   batch (sizes differ by at most one; a slice may be empty);
 - each rank's gradient of its slice's mean loss is weighted by its share of the batch
-  and summed over the ranks (:meth:`Ranks.sum_gradients`): the gradient of the global
-  batch's mean, as one process computes it, to float rounding;
+  and summed over the ranks before the optimiser steps (:meth:`Ranks.step`): the
+  gradient of the global batch's mean, as one process computes it, to float rounding;
 - sums of per-item losses (training and validation metrics) are summed over the ranks
   (:meth:`Ranks.sum`);
 - only rank 0 writes files and logs (:attr:`Ranks.main`).
@@ -126,6 +126,13 @@ class Ranks:
         total = torch.tensor(list(values), dtype=torch.float64, device=_collective_device())
         self._collective("summing metrics", lambda: dist.all_reduce(total))
         return total.tolist()
+
+    def step(self, optimizer: torch.optim.Optimizer, share: float) -> None:
+        """``optimizer.step()`` on the gradients of the global batch: each rank's gradient
+        (of the mean loss over its slice) weighted by ``share`` (its slice's fraction of
+        the global batch) and summed over the ranks (:meth:`sum_gradients`)."""
+        self.sum_gradients((p for g in optimizer.param_groups for p in g["params"]), share)
+        optimizer.step()
 
     def sum_gradients(self, parameters: Iterable[torch.nn.Parameter], weight: float) -> None:
         """Set each trainable parameter's ``grad`` to the sum over the ranks of ``weight``

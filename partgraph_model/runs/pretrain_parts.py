@@ -43,7 +43,7 @@ from partgraph_model.network.part_autoencoder import (
     reconstruction_losses,
 )
 from partgraph_model.parts.cloud_data import PointCloudDataError, read_part_clouds
-from partgraph_model.runs.device import resolve_device
+from partgraph_model.runs.distributed import SINGLE_PROCESS, Ranks, process_group, rank_device
 from partgraph_model.runs.folder import (
     PART_RUN,
     CheckpointError,
@@ -205,17 +205,26 @@ def evaluate(
     clouds: torch.Tensor,
     batch_size: int,
     weights: ReconstructionWeights,
+    ranks: Ranks = SINGLE_PROCESS,
 ) -> dict[str, float]:
-    """Mean of every loss term over ``clouds`` (N, P, 3) on the model's device."""
+    """Mean of every loss term over ``clouds`` (N, P, 3) on the model's device (each
+    rank scores its slice of every batch)."""
     model.eval()
     sums = dict.fromkeys(LOSS_KEYS, 0.0)
     with torch.no_grad():
         for start in range(0, len(clouds), batch_size):
-            batch = clouds[start : start + batch_size]
+            batch = ranks.part(clouds[start : start + batch_size])
+            if len(batch) == 0:
+                continue
             losses = reconstruction_losses(model(batch), batch, weights)
             for k in LOSS_KEYS:
                 sums[k] += float(losses[k].sum())
-    return {k: v / len(clouds) for k, v in sums.items()}
+    return _means(sums, len(clouds), ranks)
+
+
+def _means(sums: dict[str, float], count: int, ranks: Ranks) -> dict[str, float]:
+    """``sums`` of per-cloud values (summed over the ranks) divided by ``count``."""
+    return {k: v / count for k, v in zip(sums, ranks.sum(list(sums.values())), strict=True)}
 
 
 def _train_epoch(
@@ -226,25 +235,31 @@ def _train_epoch(
     weights: ReconstructionWeights,
     generator: torch.Generator,
     on_step: Callable[[dict[str, float]], None] | None,
+    ranks: Ranks = SINGLE_PROCESS,
 ) -> dict[str, float]:
+    """One epoch in shuffled global batches (each rank trains on its slice of each);
+    returns the mean of every training term over ``clouds``."""
     model.train()
     order = torch.randperm(len(clouds), generator=generator).to(clouds.device)
     sums = dict.fromkeys(TRAIN_KEYS, 0.0)
     for start in range(0, len(clouds), config.batch_size):
-        batch = clouds[order[start : start + config.batch_size]]
-        losses = reconstruction_losses(model(batch), batch, weights, world=False)
-        loss = losses["total"].mean()
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"non-finite loss at epoch step {start // config.batch_size}")
+        chunk = order[start : start + config.batch_size]
+        batch = clouds[ranks.part(chunk)]
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        step = {k: float(v.detach().mean()) for k, v in losses.items()}
-        for k in TRAIN_KEYS:
-            sums[k] += step[k] * len(batch)
-        if on_step is not None:
-            on_step(step)
-    return {k: v / len(clouds) for k, v in sums.items()}
+        if len(batch):
+            losses = reconstruction_losses(model(batch), batch, weights, world=False)
+            loss = losses["total"].mean()
+            if not torch.isfinite(loss):
+                step_number = start // config.batch_size
+                raise FloatingPointError(f"non-finite loss at epoch step {step_number}")
+            loss.backward()
+            step = {k: float(v.detach().mean()) for k, v in losses.items()}
+            for k in TRAIN_KEYS:
+                sums[k] += step[k] * len(batch)
+            if on_step is not None:
+                on_step(step)
+        ranks.step(optimizer, len(batch) / len(chunk))
+    return _means(sums, len(clouds), ranks)
 
 
 def _metrics_columns() -> list[str]:
@@ -290,10 +305,20 @@ def pretrain(
     With ``resume`` the run folder's last checkpoint is loaded (its configuration
     must equal ``config`` apart from ``epochs`` and ``device``) and training
     continues from the next epoch with the same optimizer, scheduler and RNG state.
+
+    Under torchrun the ranks train one model on slices of each global batch
+    (:mod:`~partgraph_model.runs.distributed`); only rank 0 writes and calls back.
     """
+    device = rank_device(config.device)
+    with process_group(device) as ranks:
+        if not ranks.main:
+            on_step = on_epoch = None
+        return _pretrain(config, resume, on_step, on_epoch, device, ranks)
+
+
+def _pretrain(config, resume, on_step, on_epoch, device, ranks) -> list[EpochResult]:
     model_config = PartAEConfig.from_dict(config.model)
     weights = ReconstructionWeights(**config.weights)
-    device = resolve_device(config.device)
     run = Path(config.out)
     train_clouds = collect_part_clouds(
         config.dataset,
@@ -313,7 +338,8 @@ def pretrain(
     start_epoch, best, rows = 0, math.inf, []
     if resume:
         start_epoch, best, rows = _restore(run, config, model, optimizer, scheduler, generator)
-    write_config(run, PART_RUN, asdict(config))
+    if ranks.main:
+        write_config(run, PART_RUN, asdict(config))
 
     train_t = torch.from_numpy(train_clouds.points).to(device)
     val_t = None if val_clouds is None else torch.from_numpy(val_clouds.points).to(device)
@@ -321,9 +347,9 @@ def pretrain(
     for epoch in range(start_epoch, config.epochs):
         began = time.perf_counter()
         lr = optimizer.param_groups[0]["lr"]
-        train = _train_epoch(model, optimizer, train_t, config, weights, generator, on_step)
+        train = _train_epoch(model, optimizer, train_t, config, weights, generator, on_step, ranks)
         scheduler.step()
-        val = None if val_t is None else evaluate(model, val_t, config.batch_size, weights)
+        val = None if val_t is None else evaluate(model, val_t, config.batch_size, weights, ranks)
         result = EpochResult(epoch, lr, time.perf_counter() - began, train, val)
         rows.append(_metrics_row(result))
         score = (val or train)["total"]
@@ -339,11 +365,12 @@ def pretrain(
             "best": min(best, score),
             "metrics": metrics_text(_metrics_columns(), rows),
         }
-        if score < best:
-            best = score
+        if score < best and ranks.main:
             save_checkpoint_file(run / PART_RUN.best, PART_RUN, payload)
-        save_checkpoint_file(run / PART_RUN.last, PART_RUN, payload)
-        write_metrics(run / PART_RUN.metrics, _metrics_columns(), rows)
+        best = min(best, score)
+        if ranks.main:
+            save_checkpoint_file(run / PART_RUN.last, PART_RUN, payload)
+            write_metrics(run / PART_RUN.metrics, _metrics_columns(), rows)
         results.append(result)
         if on_epoch is not None:
             on_epoch(result)

@@ -175,8 +175,7 @@ def run_epoch(
                 terms = {k: float(v.detach().mean()) for k, v in losses.items()}
                 progress(len(chunk), float(total.detach()), terms)  # shapes of all ranks
         if train:
-            ranks.sum_gradients(model.parameters(), (hi - lo) / len(chunk))
-            optimizer.step()
+            ranks.step(optimizer, (hi - lo) / len(chunk))
     return _mean_terms(dict(zip(sums, ranks.sum(list(sums.values())), strict=True)), len(order))
 
 

@@ -45,7 +45,7 @@ from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.network.part_autoencoder import freeze
 from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
 from partgraph_model.runs.checkpoint import load_run_model, model_from_checkpoint
-from partgraph_model.runs.device import resolve_device
+from partgraph_model.runs.distributed import SINGLE_PROCESS, Ranks, process_group, rank_device
 from partgraph_model.runs.folder import (
     ABSTRACTION_RUN,
     CheckpointError,
@@ -226,42 +226,53 @@ def latent_loss(pred: Tensor, target: Tensor) -> Tensor:
 # The loop
 
 
-def _validate(encoder, data: SplitData, cfg: AbstractionConfig, device) -> dict[str, float]:
+def _validate(encoder, data: SplitData, cfg: AbstractionConfig, device, ranks) -> dict[str, float]:
+    """The mean latent loss of the fixed full and partial inputs of ``data`` (each rank
+    scores its slice of every batch)."""
     encoder.eval()
-    result = {}
+    totals = []
     with torch.no_grad():
-        for name, partial in (("val_full", False), ("val_partial", True)):
+        for partial in (False, True):
             total = 0.0
             for start in range(0, len(data.shapes), cfg.batch_size):
-                idx = list(range(start, min(start + cfg.batch_size, len(data.shapes))))
-                clouds = fixed_input_batch(data, idx, cfg.points, partial, cfg.seed).to(device)
-                total += float(latent_loss(encoder(clouds), data.targets[idx]).sum())
-            result[name] = total / len(data.shapes)
-    result["val_loss"] = (result["val_full"] + result["val_partial"]) / 2
-    return result
+                idx = list(ranks.part(range(start, min(start + cfg.batch_size, len(data.shapes)))))
+                if idx:
+                    clouds = fixed_input_batch(data, idx, cfg.points, partial, cfg.seed)
+                    pred = encoder(clouds.to(device))
+                    total += float(latent_loss(pred, data.targets[idx]).sum())
+            totals.append(total)
+    full, partial = (t / len(data.shapes) for t in ranks.sum(totals))
+    return {"val_full": full, "val_partial": partial, "val_loss": (full + partial) / 2}
 
 
 def _train_epoch(
-    encoder, optimizer, data: SplitData, cfg: AbstractionConfig, epoch: int, device, on_step
-) -> float:
+    encoder, optimizer, data: SplitData, cfg: AbstractionConfig, epoch: int, device, on_step,
+    ranks: Ranks = SINGLE_PROCESS,
+) -> float:  # fmt: skip
+    """One epoch in shuffled global batches; returns the mean training loss. Every rank
+    draws the inputs of the whole global batch from the epoch's generator (so each shape's
+    augmentation depends on (seed, epoch, its place in the order), not on the rank
+    count), then trains on its slice."""
     encoder.train()
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
     order = torch.randperm(len(data.shapes), generator=generator).tolist()
     total = 0.0
     for start in range(0, len(order), cfg.batch_size):
-        idx = order[start : start + cfg.batch_size]
-        clouds = input_batch(data, idx, cfg.points, generator, cfg.noise, cfg.partial).to(device)
-        loss = latent_loss(encoder(clouds), data.targets[idx])
-        mean = loss.mean()
-        if not torch.isfinite(mean):
-            raise FloatingPointError(f"non-finite loss in epoch {epoch + 1}")
+        chunk = order[start : start + cfg.batch_size]
+        inputs = input_batch(data, chunk, cfg.points, generator, cfg.noise, cfg.partial)
+        idx = ranks.part(chunk)
         optimizer.zero_grad(set_to_none=True)
-        mean.backward()
-        optimizer.step()
-        total += float(loss.detach().sum())
-        if on_step is not None:
-            on_step(len(idx), float(mean.detach()))
-    return total / len(order)
+        if idx:
+            loss = latent_loss(encoder(ranks.part(inputs).to(device)), data.targets[idx])
+            mean = loss.mean()
+            if not torch.isfinite(mean):
+                raise FloatingPointError(f"non-finite loss in epoch {epoch + 1}")
+            mean.backward()
+            total += float(loss.detach().sum())
+            if on_step is not None:
+                on_step(len(chunk), float(mean.detach()))  # shapes of all ranks
+        ranks.step(optimizer, len(idx) / len(chunk))
+    return ranks.sum([total])[0] / len(order)
 
 
 def _resolved(cfg: AbstractionConfig, resume: bool) -> AbstractionConfig:
@@ -294,9 +305,23 @@ def train_abstraction(
     log: Callable[[str], None] = print,
 ) -> list[dict]:
     """Train (or resume) the point encoder as ``cfg`` says; returns every epoch's metrics
-    row so far (numbers)."""
+    row so far (numbers).
+
+    Under torchrun the ranks train one encoder on slices of each global batch
+    (:mod:`~partgraph_model.runs.distributed`); only rank 0 writes, logs and calls back."""
     cfg = _resolved(cfg, resume)
-    device = resolve_device(cfg.device)
+    device = rank_device(cfg.device)
+    with process_group(device) as ranks:
+        if not ranks.main:
+            on_step, log = None, _ignore
+        return _train_abstraction(cfg, resume, on_step, log, device, ranks)
+
+
+def _ignore(_: str) -> None:
+    pass
+
+
+def _train_abstraction(cfg, resume, on_step, log, device, ranks) -> list[dict]:
     out = Path(cfg.out)
     vae = freeze(load_run_model(cfg.run, device))
     train_data = load_split(cfg, vae, "train")
@@ -310,15 +335,18 @@ def train_abstraction(
     if resume:
         start, best, rows = _restore(out, encoder, optimizer, scheduler)
         log(f"resuming {out} after epoch {start}")
-    write_config(out, ABSTRACTION_RUN, asdict(cfg))
+    if ranks.main:
+        write_config(out, ABSTRACTION_RUN, asdict(cfg))
     vae_weights = {k: v.detach().cpu() for k, v in vae.state_dict().items()}
     for epoch in range(start, cfg.epochs):
         began = time.perf_counter()
         lr = optimizer.param_groups[0]["lr"]
-        train_loss = _train_epoch(encoder, optimizer, train_data, cfg, epoch, device, on_step)
+        train_loss = _train_epoch(
+            encoder, optimizer, train_data, cfg, epoch, device, on_step, ranks
+        )
         scheduler.step()
         row = {"epoch": epoch + 1, "lr": lr, "train_loss": train_loss}
-        row.update(_validate(encoder, val_data, cfg, device))
+        row.update(_validate(encoder, val_data, cfg, device, ranks))
         row["seconds"] = time.perf_counter() - began
         rows.append({k: row[k] for k in METRICS_COLUMNS})
         improved = row["val_loss"] < best
@@ -337,10 +365,12 @@ def train_abstraction(
             "best": best,
             "metrics": text,
         }
-        if improved:
-            save_checkpoint_file(out / ABSTRACTION_RUN.best, ABSTRACTION_RUN, payload)
-        save_checkpoint_file(out / ABSTRACTION_RUN.last, ABSTRACTION_RUN, payload)
-        write_metrics(out / ABSTRACTION_RUN.metrics, METRICS_COLUMNS, [_formatted(r) for r in rows])
+        if ranks.main:
+            if improved:
+                save_checkpoint_file(out / ABSTRACTION_RUN.best, ABSTRACTION_RUN, payload)
+            save_checkpoint_file(out / ABSTRACTION_RUN.last, ABSTRACTION_RUN, payload)
+            rows_text = [_formatted(r) for r in rows]
+            write_metrics(out / ABSTRACTION_RUN.metrics, METRICS_COLUMNS, rows_text)
         log(
             f"epoch {epoch + 1}: train {train_loss:.4f}  val {row['val_full']:.4f} (full)"
             f" {row['val_partial']:.4f} (partial)" + ("  (best)" if improved else "")
