@@ -39,6 +39,7 @@ def train_abstraction_command(run, input_kind, dataset, out, points, epochs, bat
                               no_progress) -> None:  # fmt: skip
     """Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept
     frozen), so that its decoder abstracts point clouds into part hierarchies."""
+    from partgraph_model.runs.distributed import is_main_process
     from partgraph_model.runs.train_abstraction import train_abstraction
 
     cfg = AbstractionConfig(
@@ -70,7 +71,7 @@ def train_abstraction_command(run, input_kind, dataset, out, points, epochs, bat
     rows = train_abstraction(cfg, resume, None if bar is None else on_step, click.echo)
     if bar is not None:
         bar.close()
-    if rows:
+    if rows and is_main_process():  # under torchrun: once, not once a rank
         best = min(r["val_loss"] for r in rows)
         click.echo(f"done: {rows[-1]['epoch']} epochs, best validation loss {best:.4f}")
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from partgraph_model.network.part_autoencoder import PartAEConfig
+from partgraph_model.runs.distributed import is_main_process
 from partgraph_model.runs.folder import PART_RUN
 from partgraph_model.runs.pretrain_parts import PretrainConfig, pretrain
 
@@ -118,6 +119,8 @@ def pretrain_parts_command(
         bar.close()
     except ValueError as exc:  # PretrainConfig's checks; partgraph's errors are ValueErrors too
         raise click.ClickException(str(exc)) from None
+    if not is_main_process():  # under torchrun: rank 0 prints
+        return
     if results:
         last = results[-1]
         summary = {"epoch": last.epoch, "train": last.train, "val": last.val}

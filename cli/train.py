@@ -90,6 +90,7 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
                   freeze_part_decoder) -> None:  # fmt: skip
     """Train the hierarchical graph VAE on DATASET: part boxes, or part point clouds with
     --geometry pc --part-encoder RUN (a pretrain-parts run)."""
+    from partgraph_model.runs.distributed import is_main_process
     from partgraph_model.runs.train import train
 
     _threads(threads)
@@ -122,7 +123,10 @@ def train_command(dataset, category, out, epochs, batch_size, lr, lr_decay_every
         geometry_options={k: v for k, v in options.items() if v is not None},
     )
     result = train(cfg, resume=resume, progress=not no_progress, log=click.echo)
-    click.echo(f"done: {result['epochs']} epochs, best validation loss {result['best_val']:.4f}")
+    if is_main_process():  # under torchrun: once, not once a rank
+        click.echo(
+            f"done: {result['epochs']} epochs, best validation loss {result['best_val']:.4f}"
+        )
 
 
 @click.command("sample")
