@@ -115,9 +115,10 @@ class Ranks:
         lo, hi = self.bounds(len(items))
         return items[lo:hi]
 
-    def quiet(self, log: Callable[..., None] | None) -> Callable[..., None] | None:
-        """``log`` on rank 0; None (the caller's "no callback") on the others."""
-        return log if self.main else None
+    def quiet(self, callback: Callable[..., None] | None) -> Callable[..., None] | None:
+        """``callback`` (a log, a progress bar) on rank 0; None (the caller's "no
+        callback") on the others."""
+        return callback if self.main else None
 
     def sum(self, values: Sequence[float]) -> list[float]:
         """Each of ``values`` summed over the ranks (float64)."""
@@ -146,11 +147,11 @@ class Ranks:
         has_grad = torch.tensor([float(p.grad is not None) for p in params])
         flat = torch.cat([_weighted_grad(p, weight) for p in params] + [has_grad.to(params[0])])
         self._collective("summing gradients", lambda: dist.all_reduce(flat))
-        used = flat[-len(params) :] > 0
+        given = (flat[-len(params) :] > 0).tolist()  # by some rank
         start = 0
-        for param, has_grad in zip(params, used.tolist(), strict=True):
+        for param, any_grad in zip(params, given, strict=True):
             size = param.numel()
-            param.grad = flat[start : start + size].view_as(param).clone() if has_grad else None
+            param.grad = flat[start : start + size].view_as(param) if any_grad else None
             start += size
 
     def barrier(self, what: str) -> None:
@@ -169,6 +170,10 @@ class Ranks:
 
 
 SINGLE_PROCESS = Ranks()
+
+
+def silent(*_: object) -> None:
+    """A log function that prints nothing (a log on ranks other than 0)."""
 
 
 def _weighted_grad(param: torch.nn.Parameter, weight: float) -> torch.Tensor:

@@ -311,8 +311,7 @@ def pretrain(
     """
     device = rank_device(config.device)
     with process_group(device) as ranks:
-        if not ranks.main:
-            on_step = on_epoch = None
+        on_step, on_epoch = ranks.quiet(on_step), ranks.quiet(on_epoch)
         return _pretrain(config, resume, on_step, on_epoch, device, ranks)
 
 

@@ -44,6 +44,7 @@ from partgraph_model.runs.distributed import (
     cuda_rng_states,
     process_group,
     rank_device,
+    silent,
 )
 from partgraph_model.runs.folder import (
     VAE_RUN,
@@ -309,12 +310,8 @@ def train(
         cfg = _resolved(cfg, resume)
         device = rank_device(cfg.device)
         with process_group(device) as ranks:
-            log = ranks.quiet(log) or _ignore
+            log = ranks.quiet(log) or silent
             return _train(cfg, resume, progress and ranks.main, log, device, ranks)
-
-
-def _ignore(_: str) -> None:
-    pass
 
 
 def _train(
@@ -408,7 +405,9 @@ def _write_epoch(cfg, run, state: dict, writer, rng_cuda: list) -> None:
         epoch=run.epoch, state=state, rng_cuda=rng_cuda,
     )  # fmt: skip
     if run.improved:
-        save_checkpoint(out / VAE_RUN.best, run.model, epoch=run.epoch, state=state)
+        save_checkpoint(
+            out / VAE_RUN.best, run.model, epoch=run.epoch, state=state, rng_cuda=rng_cuda
+        )
 
 
 def _progress_bar(enabled: bool, total: int, desc: str):

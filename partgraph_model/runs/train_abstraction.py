@@ -45,7 +45,13 @@ from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.network.part_autoencoder import freeze
 from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
 from partgraph_model.runs.checkpoint import load_run_model, model_from_checkpoint
-from partgraph_model.runs.distributed import SINGLE_PROCESS, Ranks, process_group, rank_device
+from partgraph_model.runs.distributed import (
+    SINGLE_PROCESS,
+    Ranks,
+    process_group,
+    rank_device,
+    silent,
+)
 from partgraph_model.runs.folder import (
     ABSTRACTION_RUN,
     CheckpointError,
@@ -312,13 +318,8 @@ def train_abstraction(
     cfg = _resolved(cfg, resume)
     device = rank_device(cfg.device)
     with process_group(device) as ranks:
-        if not ranks.main:
-            on_step, log = None, _ignore
+        on_step, log = ranks.quiet(on_step), ranks.quiet(log) or silent
         return _train_abstraction(cfg, resume, on_step, log, device, ranks)
-
-
-def _ignore(_: str) -> None:
-    pass
 
 
 def _train_abstraction(cfg, resume, on_step, log, device, ranks) -> list[dict]:

@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from partgraph_model.runs.distributed import TIMEOUT_ENV, Ranks, process_group
+from partgraph_model.runs.distributed import TIMEOUT_ENV, Ranks, process_group, silent
 
 
 @dataclass(frozen=True)
@@ -122,11 +122,11 @@ def train_all(runs: Sequence[tuple[str, Any, bool]]) -> None:
     with process_group(torch.device("cpu")):
         for kind, cfg, resume in runs:
             if kind == "train":
-                train(cfg, resume, progress=False, log=_ignore)
+                train(cfg, resume, progress=False, log=silent)
             elif kind == "pretrain-parts":
                 pretrain(cfg, resume)
             elif kind == "train-abstraction":
-                train_abstraction(cfg, resume, log=_ignore)
+                train_abstraction(cfg, resume, log=silent)
             else:
                 raise ValueError(f"unknown kind of run {kind!r}")
 
@@ -139,7 +139,7 @@ def fail_in_first_step(cfg: Any, failing_rank: int, how: str) -> None:
 
     if int(os.environ["RANK"]) == failing_rank:
         Ranks.step = _dies if how == "die" else _hangs  # this process only
-    train(cfg, progress=False, log=_ignore)
+    train(cfg, progress=False, log=silent)
 
 
 def _dies(self, optimizer, share) -> None:
@@ -149,7 +149,3 @@ def _dies(self, optimizer, share) -> None:
 def _hangs(self, optimizer, share) -> None:
     time.sleep(3 * self.timeout_s)
     os._exit(4)
-
-
-def _ignore(_: str) -> None:
-    pass
