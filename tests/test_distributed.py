@@ -118,19 +118,26 @@ def test_only_rank_0_writes(runs):
     assert not any(p.name.startswith(".tmp") for p in root.rglob("*"))
 
 
-@pytest.mark.parametrize("how", ["die", "hang"])
-def test_a_rank_that_stops_makes_the_other_fail_clearly(tmp_path, how):
+@pytest.mark.parametrize("how, timeout", [("die", 20), ("hang", 2)])
+def test_a_rank_that_stops_makes_the_other_fail_clearly(tmp_path, how, timeout):
+    """Rank 1 dies (rank 0 learns at once, long before the timeout) or hangs (rank 0
+    gives up after the timeout, before rank 1 wakes); rank 0 exits 1 with a message naming
+    itself, the collective and the timeout, and writes no checkpoint."""
     write_random_dataset(tmp_path / "ds", splits={"train": 4, "val": 1, "test": 1}, seed=1)
     cfg = TrainConfig(
         dataset=str(tmp_path / "ds"), category="Chair", out=str(tmp_path / "run"), epochs=1,
         batch_size=4, model=ModelConfig(feature=8, hidden=8, latent=4), device="cpu",
     )  # fmt: skip
-    first, second = run_ranks(2, fail_in_first_step, (cfg, 1, how), collective_timeout_s=1)
+    outcomes = run_ranks(2, fail_in_first_step, (cfg, 1, how), collective_timeout_s=timeout)
+    first, second = outcomes
     assert second.error is None and second.exitcode == (3 if how == "die" else 4)
     assert first.exitcode == 1
     assert first.error.startswith("DistributedError: rank 0 of 2: summing gradients failed")
-    assert "did not answer within 1 s" in first.error
-    assert first.seconds < second.seconds or how == "die"  # the timeout, not the sleep
+    assert f"did not answer within {timeout} s" in first.error
+    if how == "die":
+        assert first.seconds < second.seconds + timeout / 2
+    else:
+        assert first.seconds < second.seconds  # the timeout, not rank 1's end
     assert not (tmp_path / "run" / "last.pt").exists()
 
 

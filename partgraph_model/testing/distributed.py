@@ -134,7 +134,7 @@ def train_all(runs: Sequence[tuple[str, Any, bool]]) -> None:
 def fail_in_first_step(cfg: Any, failing_rank: int, how: str) -> None:
     """``train(cfg)``, except that rank ``failing_rank`` at its first optimiser step
     dies (``how="die"``: exits with status 3 at once) or hangs (``how="hang"``: sleeps
-    for three collective timeouts, then exits with status 4)."""
+    for two collective timeouts and a second, then exits with status 4)."""
     from partgraph_model.runs.train import train
 
     if int(os.environ["RANK"]) == failing_rank:
@@ -147,5 +147,5 @@ def _dies(self, optimizer, share) -> None:
 
 
 def _hangs(self, optimizer, share) -> None:
-    time.sleep(3 * self.timeout_s)
+    time.sleep(2 * self.timeout_s + 1)
     os._exit(4)
