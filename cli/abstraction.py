@@ -1,5 +1,5 @@
 """``partgraph train-abstraction``, ``abstract`` and ``eval-abstraction``: shape
-abstraction of point clouds with a trained box VAE (StructureNet section 6.4)."""
+abstraction of point clouds and images with a trained box VAE (StructureNet section 6.4)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,17 @@ from pathlib import Path
 
 import click
 
-from partgraph_model.runs.train_abstraction import AbstractionConfig
+from partgraph_model.runs.train_abstraction import INPUT_KINDS, AbstractionConfig
 
 _DEFAULTS = AbstractionConfig(run="", out="")
 
 
 @click.command("train-abstraction")
 @click.argument("run", type=click.Path(exists=True))
-@click.option("--input", "input_kind", type=click.Choice(["points"]), default="points",
-              show_default=True, help="What the encoder reads (images: not implemented)."
-              )  # fmt: skip
+@click.option("--input", "input_kind", type=click.Choice(INPUT_KINDS), default="points",
+              show_default=True,
+              help="What the encoder reads: point clouds (PointNet++) or images (ResNet-18,"
+              " needs torchvision: pip install 'partgraph[image]').")  # fmt: skip
 @click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
               help="Dataset root (default: the one RUN was trained on).")  # fmt: skip
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run folder.")
@@ -29,16 +30,27 @@ _DEFAULTS = AbstractionConfig(run="", out="")
               help="Std of the Gaussian noise added to training inputs (shape units).")  # fmt: skip
 @click.option("--partial", default=_DEFAULTS.partial, show_default=True,
               help="Probability that a training input is a partial view.")  # fmt: skip
+@click.option("--image-size", default=_DEFAULTS.image_size, show_default=True,
+              help="Image input: side of the square greyscale renders (pixels).")  # fmt: skip
+@click.option("--views", default=_DEFAULTS.views, show_default=True,
+              help="Image input: renders a shape (random protocol cameras).")  # fmt: skip
+@click.option("--meshes", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Image input: PartNet root whose shape meshes are rendered"
+              " (default: the leaf boxes).")  # fmt: skip
+@click.option("--init-weights", type=click.Path(dir_okay=False), default=None,
+              help="Image input: a ResNet-18 state dict to start from (fc skipped);"
+              " default from scratch. Nothing is downloaded.")  # fmt: skip
 @click.option("--all-shapes", is_flag=True, help="Full split lists, not the clean subset.")
 @click.option("--seed", default=_DEFAULTS.seed, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def train_abstraction_command(run, input_kind, dataset, out, points, epochs, batch_size, lr,
-                              noise, partial, all_shapes, seed, device, resume,
-                              no_progress) -> None:  # fmt: skip
-    """Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept
-    frozen), so that its decoder abstracts point clouds into part hierarchies."""
+                              noise, partial, image_size, views, meshes, init_weights,
+                              all_shapes, seed, device, resume, no_progress) -> None:  # fmt: skip
+    """Train a point-cloud or image encoder into the latent space of the trained box VAE
+    RUN (kept frozen), so that its decoder abstracts clouds or images into part
+    hierarchies."""
     from partgraph_model.runs.train_abstraction import train_abstraction
 
     cfg = AbstractionConfig(
@@ -55,6 +67,10 @@ def train_abstraction_command(run, input_kind, dataset, out, points, epochs, bat
         partial=partial,
         seed=seed,
         device=device,
+        image_size=image_size,
+        views=views,
+        meshes="" if meshes is None else str(Path(meshes).resolve()),
+        init_weights="" if init_weights is None else str(Path(init_weights).resolve()),
     )
     bar = None
     if not no_progress:
@@ -80,25 +96,31 @@ def train_abstraction_command(run, input_kind, dataset, out, points, epochs, bat
 @click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @click.option("--no-normalize", is_flag=True,
-              help="INPUT is already in the dataset frame (centred, unit sphere).")  # fmt: skip
+              help="A cloud INPUT is already in the dataset frame (centred, unit"
+              " sphere).")  # fmt: skip
 @click.option("--seed", default=0, show_default=True,
               help="Seed of the point subset (and of mesh surface sampling).")  # fmt: skip
 @click.option("--device", default="auto", show_default=True)
 def abstract_command(abstraction, input_path, out, no_normalize, seed, device) -> None:
-    """Abstract the point cloud or mesh INPUT into a part hierarchy of boxes with the
-    trained ABSTRACTION run: writes the hierarchy JSON, its boxes, a per-point
-    segmentation (PLY and labels) and a PNG."""
-    from partgraph_model.applications.abstract import abstract_file
+    """Abstract the point cloud, mesh or image INPUT into a part hierarchy of boxes with
+    the trained ABSTRACTION run: writes the hierarchy JSON, its boxes, a PNG and, for
+    clouds and meshes, a per-point segmentation (PLY and labels)."""
+    from partgraph_model.applications.abstract import ImageAbstraction, abstract_file
     from partgraph_model.runs.device import resolve_device
     from partgraph_model.runs.train_abstraction import load_abstraction
 
     model = load_abstraction(abstraction, resolve_device(device))
     result, _ = abstract_file(model, input_path, out, not no_normalize, seed)
     leaves = len(result.shape.leaves())
-    click.echo(
-        f"{Path(input_path).name}: {len(result.points)} points -> {len(result.shape.parts())}"
-        f" parts ({leaves} leaves) -> {out}"
-    )
+    parts = f"{len(result.shape.parts())} parts ({leaves} leaves) -> {out}"
+    if isinstance(result, ImageAbstraction):
+        side = model.config.image_size
+        click.echo(
+            f"{Path(input_path).name}: image as {side}x{side} grey -> {parts}"
+            " (no per-point segmentation for an image)"
+        )
+    else:
+        click.echo(f"{Path(input_path).name}: {len(result.points)} points -> {parts}")
 
 
 @click.command("eval-abstraction")
@@ -107,7 +129,8 @@ def abstract_command(abstraction, input_path, out, no_normalize, seed, device) -
 @click.option("--dataset", type=click.Path(exists=True, file_okay=False), default=None,
               help="Dataset root (default: the one the run was trained on).")  # fmt: skip
 @click.option("--points", type=int, default=None,
-              help="Input points a shape (default: the training input size).")  # fmt: skip
+              help="Input points a shape, and the chamfer reference of images (default: the"
+              " training input size).")  # fmt: skip
 @click.option("--chamfer-points", default=2048, show_default=True,
               help="Box-surface samples of an abstraction for the chamfer.")  # fmt: skip
 @click.option("--seed", default=0, show_default=True)
@@ -117,9 +140,10 @@ def abstract_command(abstraction, input_path, out, no_normalize, seed, device) -
               help="metrics.json path (default: ABSTRACTION/metrics.json).")  # fmt: skip
 def eval_abstraction_command(abstraction, split, dataset, points, chamfer_points, seed, limit,
                              device, out) -> None:  # fmt: skip
-    """Score the ABSTRACTION run on a held-out split: full and partial point inputs, a
-    retrieval baseline and the auto-encoder's own reconstruction (chamfer, E_P/E_H/E_R,
-    segmentation accuracy); prints a table and writes metrics.json."""
+    """Score the ABSTRACTION run on a held-out split: full and partial point inputs (or
+    one render a shape), a retrieval baseline and the auto-encoder's own reconstruction
+    (chamfer, E_P/E_H/E_R, segmentation accuracy of point inputs); prints a table and
+    writes metrics.json."""
     from partgraph_model.applications.evaluate_abstraction import (
         AbstractionEvalSettings,
         evaluate_abstraction_run,

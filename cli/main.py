@@ -83,20 +83,22 @@ COMMANDS: dict[str, LazyCommand] = {
     ),
     "train-abstraction": LazyCommand(
         "cli.abstraction:train_abstraction_command",
-        "Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept "
-        "frozen), so that its decoder abstracts point clouds into part hierarchies.",
+        "Train a point-cloud or image encoder into the latent space of the trained box VAE "
+        "RUN (kept frozen), so that its decoder abstracts clouds or images into part "
+        "hierarchies.",
     ),
     "abstract": LazyCommand(
         "cli.abstraction:abstract_command",
-        "Abstract the point cloud or mesh INPUT into a part hierarchy of boxes with the trained"
-        " ABSTRACTION run: writes the hierarchy JSON, its boxes, a per-point segmentation (PLY"
-        " and labels) and a PNG.",
+        "Abstract the point cloud, mesh or image INPUT into a part hierarchy of boxes with the"
+        " trained ABSTRACTION run: writes the hierarchy JSON, its boxes, a PNG and, for clouds"
+        " and meshes, a per-point segmentation (PLY and labels).",
     ),
     "eval-abstraction": LazyCommand(
         "cli.abstraction:eval_abstraction_command",
-        "Score the ABSTRACTION run on a held-out split: full and partial point inputs, a "
-        "retrieval baseline and the auto-encoder's own reconstruction (chamfer, E_P/E_H/E_R, "
-        "segmentation accuracy); prints a table and writes metrics.json.",
+        "Score the ABSTRACTION run on a held-out split: full and partial point inputs (or "
+        "one render a shape), a retrieval baseline and the auto-encoder's own reconstruction "
+        "(chamfer, E_P/E_H/E_R, segmentation accuracy of point inputs); prints a table and "
+        "writes metrics.json.",
     ),
 }
 

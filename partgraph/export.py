@@ -157,9 +157,11 @@ def render_preview(
     titles: list[str] | None = None,
     views: tuple[str, ...] | None = None,
     columns: int | None = None,
+    images: list[tuple[str, np.ndarray]] | None = None,
 ) -> Path:
     """Write a PNG: one shape in several ``views`` (default front, side, iso), or a grid
-    of many shapes (default one iso view each), with a legend of the labels shown."""
+    of many shapes (default one iso view each), with a legend of the labels shown.
+    ``images``: (title, greyscale (H, W) uint8) panels drawn first (an input image)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,15 +171,21 @@ def render_preview(
     if not shapes:
         raise ValueError("nothing to render")
     views = views or (("front", "side", "iso") if len(shapes) == 1 else ("iso",))
+    images = images or []
     panels = [(s, i, v) for i, s in enumerate(shapes) for v in views]
     columns = columns or (len(views) if len(shapes) == 1 else min(4, len(panels)))
-    rows = -(-len(panels) // columns)
+    rows = -(-(len(images) + len(panels)) // columns)
     legend = _legend_entries(shapes)
     # 6-pt legend text is about 0.045 in a character; keep the panels clear of it.
     legend_width = 0.3 + 0.045 * max((len(label) for label in legend), default=0)
     width = 2.6 * columns + legend_width
     fig = plt.figure(figsize=(width, 2.6 * rows), dpi=100)
-    for k, (shape, index, view) in enumerate(panels):
+    for k, (title, image) in enumerate(images):
+        ax = fig.add_subplot(rows, columns, k + 1)
+        ax.imshow(image, cmap="gray", vmin=0, vmax=255)
+        ax.set_title(title, fontsize=8)
+        ax.set_axis_off()
+    for k, (shape, index, view) in enumerate(panels, start=len(images)):
         ax = fig.add_subplot(rows, columns, k + 1, projection="3d")
         _draw_shape(ax, shape, label_colors(shape.category), view)
         title = titles[index] if titles else shape.name

@@ -245,7 +245,7 @@ def test_point_encoder_overfits_a_handful_of_shapes(vae_run, tmp_path):
     model = load_abstraction(tmp_path / "fit", which="last")
     data = load_split(replace(model.config), model.vae, "train")
     clouds = fixed_input_batch(data, range(len(data.shapes)), cfg.points, False, 0)
-    fitted = float(latent_loss(model.encode_points(clouds), data.targets).mean())
+    fitted = float(latent_loss(model.encode(clouds), data.targets).mean())
     spread = float(latent_loss(data.targets.mean(0, keepdim=True), data.targets).mean())
     assert rows[-1]["train_loss"] < 0.2 * rows[0]["train_loss"]
     assert fitted < 0.2 * spread  # far better than predicting the mean code

@@ -1,4 +1,4 @@
-"""``partgraph abstract``: one point cloud (or mesh) in, a part hierarchy of boxes out.
+"""``partgraph abstract``: one point cloud, mesh or image in, a part hierarchy of boxes out.
 
 The input is read (:func:`read_cloud`: .ply, .xyz/.txt/.pts, .npy, or a mesh sampled on
 its surface), checked, and normalised as the dataset is (:func:`normalize_cloud`:
@@ -18,6 +18,12 @@ goes to the small one). Written into the output folder (all atomically):
 * ``<name>_frame.json``: the normalisation, ``dataset = (input - centre) * scale``: the
   hierarchy is in the dataset frame;
 * ``<name>.png``: the (normalised) input points coloured by leaf beside the boxes.
+
+An image (.png/.jpg, for a run trained with ``--input image``) is read as the training
+renders look (:func:`~partgraph_model.applications.abstraction_images.read_image`:
+greyscale, padded square with white, resized to the run's image size), encoded and
+decoded; written are ``<name>.json``, ``<name>.obj`` and ``<name>.png`` (the image as
+the encoder saw it beside the boxes). An image has no points, so no segmentation.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from partgraph_model.applications.abstraction_clouds import (
     normalize_cloud,
     subset_indices,
 )
+from partgraph_model.applications.abstraction_images import IMAGE_SUFFIXES, ImageError, read_image
 from partgraph_model.applications.sample import write_shapes
 from partgraph_model.parts.registry import geometry_of
 from partgraph_model.runs.train_abstraction import AbstractionModel
@@ -246,14 +253,68 @@ def write_abstraction(
     return written
 
 
+@dataclass
+class ImageAbstraction:
+    """A decoded hierarchy (dataset frame) and the image (S, S) uint8 it was decoded from,
+    as the encoder saw it."""
+
+    shape: Shape
+    image: np.ndarray
+
+
+def abstract_image(model: AbstractionModel, image: np.ndarray, name: str) -> ImageAbstraction:
+    """Abstract one greyscale image (S, S) uint8 of the run's image size."""
+    size = model.config.image_size
+    if image.shape != (size, size) or image.dtype != np.uint8:
+        raise ImageError(f"{name}: expected a ({size}, {size}) uint8 image, got {image.shape}")
+    shape = model.abstract(torch.from_numpy(np.ascontiguousarray(image))[None], [name])[0]
+    return ImageAbstraction(shape, image)
+
+
+def write_image_abstraction(
+    model: AbstractionModel, result: ImageAbstraction, out: str | os.PathLike
+) -> list[Path]:
+    """Write the hierarchy JSON, its boxes and the PNG (input beside boxes) into ``out``."""
+    out = Path(out)
+    name = result.shape.name
+    written = write_shapes(geometry_of(model.vae), [result.shape], out, preview=False)
+    png = render_preview(
+        [result.shape], out / f"{name}.png", titles=["abstraction"], views=("iso",),
+        columns=2, images=[("input image (as encoded)", result.image)],
+    )  # fmt: skip
+    return [*written, png]
+
+
+def _check_input_kind(model: AbstractionModel, path: Path) -> None:
+    """The run must read what the file holds (images, or clouds and meshes)."""
+    is_image = path.suffix.lower() in IMAGE_SUFFIXES
+    if model.config.input == "image" and not is_image:
+        raise ImageError(
+            f"{path}: this abstraction run reads images ({', '.join(IMAGE_SUFFIXES)}),"
+            f" not {path.suffix or 'suffix-less'} files"
+        )
+    if model.config.input != "image" and is_image:
+        raise CloudError(
+            f"{path}: this abstraction run reads point clouds; abstract images with a run"
+            " trained with --input image"
+        )
+
+
 def abstract_file(
     model: AbstractionModel,
     path: str | os.PathLike,
     out: str | os.PathLike,
     normalize: bool = True,
     seed: int = 0,
-) -> tuple[Abstraction, list[Path]]:
-    """Read, abstract and write one input file (named after the file's stem)."""
+) -> tuple[Abstraction | ImageAbstraction, list[Path]]:
+    """Read, abstract and write one input file (named after the file's stem): a cloud or
+    mesh for a point run, an image for an image run."""
+    path = Path(path)
+    _check_input_kind(model, path)
+    if model.config.input == "image":
+        image = read_image(path, model.config.image_size)
+        result = abstract_image(model, image, path.stem)
+        return result, write_image_abstraction(model, result, out)
     points = read_cloud(path, seed=seed)
-    result = abstract_cloud(model, points, Path(path).stem, normalize, seed)
+    result = abstract_cloud(model, points, path.stem, normalize, seed)
     return result, write_abstraction(model, result, out)

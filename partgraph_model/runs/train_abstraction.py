@@ -1,27 +1,34 @@
-"""Training the point encoder of shape abstraction (StructureNet section 6.4).
+"""Training the point or image encoder of shape abstraction (StructureNet section 6.4).
 
-A trained VAE run (its encoder e and decoder d) is frozen. A PointNet++ encoder e_O
-(:mod:`partgraph_model.network.pointnet2`) learns to map a point cloud sampled from a
-shape S into the VAE's latent space: the loss is ``|e(S) - e_O(sample(S))|^2`` (summed
-over the latent axes, averaged over shapes) on the mean of e(S). ``d(e_O(cloud))`` then
-abstracts a cloud into a part hierarchy of boxes.
+A trained VAE run (its encoder e and decoder d) is frozen. An encoder learns to map raw
+input made from a shape S into the VAE's latent space: the loss is
+``|e(S) - e_O(input(S))|^2`` (summed over the latent axes, averaged over shapes) on the
+mean of e(S). ``d(e_O(input))`` then abstracts an input into a part hierarchy of boxes.
+The input kind (``config.input``) picks the encoder and its inputs; the loop is one:
 
-Inputs are drawn afresh every epoch from each shape's surface cloud
-(:func:`~partgraph_model.applications.abstraction_clouds.shape_cloud`: the npz leaf
-clouds, else leaf-box surface samples): a random subset of ``points`` points, with
-probability ``partial`` a partial view, and Gaussian noise of ``noise``. The dataset
-shapes are already normalised (centred, unit sphere), so training inputs are used as
-they are; ``partgraph abstract`` normalises raw clouds the same way.
+* ``points``: a PointNet++ e_O (:mod:`partgraph_model.network.pointnet2`). Inputs are
+  drawn afresh every epoch from each shape's surface cloud
+  (:func:`~partgraph_model.applications.abstraction_clouds.shape_cloud`: the npz leaf
+  clouds, else leaf-box surface samples): a random subset of ``points`` points, with
+  probability ``partial`` a partial view, and Gaussian noise of ``noise``. The dataset
+  shapes are already normalised (centred, unit sphere), so training inputs are used as
+  they are; ``partgraph abstract`` normalises raw clouds the same way.
+* ``image``: a ResNet-18 e_I (:mod:`partgraph_model.network.image_encoder`, from
+  scratch or ``init_weights``). Every shape is rendered once from ``views`` cameras of
+  the paper's protocol (:mod:`partgraph_model.applications.abstraction_images`; its
+  PartNet mesh under ``meshes``, else its leaf boxes), cached in ``<out>/renders``;
+  every epoch each shape shows one of its views, drawn at random. Validation uses one
+  fixed view a shape.
 
 The run folder is :mod:`partgraph_model.runs.folder`'s (:data:`ABSTRACTION_RUN`):
 config.json, metrics.csv, ``abstraction_last.pt`` every epoch and ``abstraction_best.pt``
 on the lowest validation loss. A checkpoint holds the encoder and a copy of the frozen
 VAE, so the abstraction run does not depend on the VAE run folder afterwards.
 
-Determinism: the shuffle and the augmentation of epoch e come from a generator seeded
-by (seed, e); the encoder's initial weights from ``seed``; validation inputs are fixed
-(seeded by the shape's index). So ``resume`` after epoch k ends with the same weights as
-a run never interrupted.
+Determinism: the shuffle, the augmentation and the views of epoch e come from a
+generator seeded by (seed, e); the encoder's initial weights from ``seed``; validation
+inputs are fixed (seeded by the shape's index); renders by (seed, shape name). So
+``resume`` after epoch k ends with the same weights as a run never interrupted.
 """
 
 from __future__ import annotations
@@ -35,12 +42,20 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from partgraph.hierarchy import Shape
 from partgraph_model.applications.abstraction_clouds import ShapeCloud, sample_input, shape_cloud
+from partgraph_model.applications.abstraction_images import (
+    RenderCache,
+    RenderSettings,
+    fixed_view,
+    view_batch,
+)
 from partgraph_model.data import load_shapes
+from partgraph_model.network.image_encoder import MIN_IMAGE_SIZE, ImageEncoder, load_init_weights
 from partgraph_model.network.model import StructureNetVAE
 from partgraph_model.network.part_autoencoder import freeze
 from partgraph_model.network.pointnet2 import PointNet2Config, PointNet2Encoder
@@ -61,10 +76,20 @@ from partgraph_model.runs.folder import (
     write_metrics,
 )
 
-INPUT_KINDS = ("points",)
-"""What the encoder reads; images (the paper's other input) are not implemented."""
+INPUT_KINDS = ("points", "image")
+"""What the encoder reads: point clouds (PointNet++) or greyscale images (ResNet-18)."""
 
-METRICS_COLUMNS = ("epoch", "lr", "seconds", "train_loss", "val_full", "val_partial", "val_loss")
+VALIDATION_COLUMNS = {"points": ("val_full", "val_partial"), "image": ("val_view",)}
+"""The validation losses of each input kind (their mean is ``val_loss``): full and
+partial-view clouds; one fixed view a shape."""
+
+RENDERS_DIR = "renders"
+"""The render cache's folder in an abstraction run folder."""
+
+
+def metrics_columns(kind: str) -> tuple[str, ...]:
+    """The columns of metrics.csv of a run of input ``kind``."""
+    return ("epoch", "lr", "seconds", "train_loss", *VALIDATION_COLUMNS[kind], "val_loss")
 
 
 @dataclass
@@ -87,10 +112,24 @@ class AbstractionConfig:
     seed: int = 0
     device: str = "auto"
     encoder: dict[str, Any] = field(default_factory=lambda: PointNet2Config().to_dict())
+    """PointNet++ sizes (``points`` input)."""
+    image_size: int = 128
+    views: int = 24
+    meshes: str = ""
+    """PartNet root whose meshes are rendered (``image`` input); "": the leaf boxes."""
+    init_weights: str = ""
+    """A ResNet-18 state dict to start from (``image`` input); "": from scratch."""
 
     def __post_init__(self) -> None:
         if self.input not in INPUT_KINDS:
             raise RunError(f"input must be one of {INPUT_KINDS}, got {self.input!r}")
+        if self.image_size < MIN_IMAGE_SIZE or self.views < 1:
+            raise RunError(
+                f"image_size must be >= {MIN_IMAGE_SIZE} and views >= 1:"
+                f" {self.image_size}, {self.views}"
+            )
+        if self.input != "image" and (self.init_weights or self.meshes):
+            raise RunError("init_weights and meshes are options of image input")
         if min(self.points, self.epochs, self.batch_size, self.lr_step) < 1 or self.lr <= 0:
             raise RunError("points, epochs, batch_size, lr and lr_step must be positive")
         if not 0 <= self.partial <= 1 or self.noise < 0:
@@ -106,6 +145,25 @@ class AbstractionConfig:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in raw.items() if k in names})
 
+    def render_settings(self) -> RenderSettings:
+        """How this run renders shapes (``image`` input)."""
+        return RenderSettings(self.image_size, self.views, seed=self.seed, meshes=self.meshes)
+
+
+def build_encoder(cfg: AbstractionConfig, latent: int) -> tuple[nn.Module, dict[str, Any]]:
+    """A fresh encoder of ``cfg.input`` with ``latent`` outputs and its saved config."""
+    if cfg.input == "image":
+        return ImageEncoder(latent), {"kind": "image", "out": latent}
+    config = PointNet2Config.from_dict({**cfg.encoder, "out": latent})
+    return PointNet2Encoder(config), config.to_dict()
+
+
+def encoder_from_config(raw: dict[str, Any]) -> nn.Module:
+    """The encoder a checkpoint's saved encoder config describes (weights not loaded)."""
+    if raw.get("kind") == "image":
+        return ImageEncoder(int(raw["out"]))
+    return PointNet2Encoder(PointNet2Config.from_dict(raw))
+
 
 # ---------------------------------------------------------------------------
 # The model: a point encoder in front of a frozen VAE
@@ -113,22 +171,24 @@ class AbstractionConfig:
 
 @dataclass
 class AbstractionModel:
-    """The trained point encoder e_O and the frozen VAE whose latent space it maps into."""
+    """The trained encoder e_O (points) or e_I (images) and the frozen VAE whose latent
+    space it maps into."""
 
-    encoder: PointNet2Encoder
+    encoder: nn.Module
     vae: StructureNetVAE
     config: AbstractionConfig
 
     @torch.no_grad()
-    def encode_points(self, clouds: Tensor) -> Tensor:
-        """Clouds (B, N, 3) in the dataset frame -> latent codes (B, Z)."""
+    def encode(self, inputs: Tensor) -> Tensor:
+        """Clouds (B, N, 3) in the dataset frame, or greyscale images (B, S, S) uint8 ->
+        latent codes (B, Z)."""
         self.encoder.eval()
-        return self.encoder(clouds.to(self.vae.device))
+        return self.encoder(inputs.to(self.vae.device))
 
     @torch.no_grad()
-    def abstract(self, clouds: Tensor, names: Sequence[str] | None = None) -> list[Shape]:
-        """Clouds (B, N, 3) -> B decoded part hierarchies (boxes), d(e_O(cloud))."""
-        return self.vae.decode(self.encode_points(clouds), names)
+    def abstract(self, inputs: Tensor, names: Sequence[str] | None = None) -> list[Shape]:
+        """Inputs as :meth:`encode` -> B decoded part hierarchies (boxes), d(e_O(input))."""
+        return self.vae.decode(self.encode(inputs), names)
 
 
 def load_abstraction(
@@ -140,7 +200,7 @@ def load_abstraction(
     payload = load_checkpoint_file(path, ABSTRACTION_RUN)
     try:
         config = AbstractionConfig.from_dict(json.loads(payload["config"]))
-        encoder = PointNet2Encoder(PointNet2Config.from_dict(json.loads(payload["encoder_config"])))
+        encoder = encoder_from_config(json.loads(payload["encoder_config"]))
         encoder.load_state_dict(payload["encoder"])
         vae_payload = {"config": payload["vae_config"], "model": payload["vae_model"]}
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
@@ -155,11 +215,13 @@ def load_abstraction(
 
 @dataclass
 class SplitData:
-    """A split's shapes, their surface clouds and their target codes e(S) (N, Z)."""
+    """A split's shapes, their surface clouds, their target codes e(S) (N, Z) and, for
+    image input, their renders (views, S, S) uint8."""
 
     shapes: list[Shape]
     clouds: list[ShapeCloud]
     targets: Tensor
+    renders: list[np.ndarray] | None = None
 
 
 @torch.no_grad()
@@ -172,31 +234,53 @@ def latent_means(vae: StructureNetVAE, shapes: Sequence[Shape], batch_size: int 
     return torch.cat(parts)
 
 
-def load_split(cfg: AbstractionConfig, vae: StructureNetVAE, split: str) -> SplitData:
-    """The shapes of ``split`` of the run's dataset with their clouds and targets."""
+def load_split(
+    cfg: AbstractionConfig,
+    vae: StructureNetVAE,
+    split: str,
+    renders: str | os.PathLike | None = None,
+    log: Callable[[str], None] = print,
+    limit: int | None = None,
+) -> SplitData:
+    """The (first ``limit``) shapes of ``split`` of the run's dataset with their clouds
+    and targets; for image input also their renders, cached under ``renders`` (default
+    ``<cfg.out>/renders``)."""
     category = vae.config.category
     shapes = load_shapes(
         cfg.dataset, category, split, vae.semantics, cfg.clean, vae.config.max_children
-    )
+    )[:limit]
     clouds = [shape_cloud(s, cfg.dataset, cfg.points, cfg.seed + i) for i, s in enumerate(shapes)]
-    return SplitData(shapes, clouds, latent_means(vae, shapes))
+    data = SplitData(shapes, clouds, latent_means(vae, shapes))
+    if cfg.input == "image":
+        cache = RenderCache(Path(renders or Path(cfg.out) / RENDERS_DIR), cfg.render_settings())
+        began, made = time.perf_counter(), 0
+        data.renders = []
+        for shape in shapes:
+            images, fresh = cache.renders(shape)
+            data.renders.append(images)
+            made += fresh
+        if made:
+            log(
+                f"{split}: rendered {made} shapes x {cfg.views} views in"
+                f" {time.perf_counter() - began:.1f} s ({len(shapes) - made} cached)"
+            )
+    return data
 
 
 def input_batch(
-    data: SplitData,
-    indices: Sequence[int],
-    count: int,
-    generator: torch.Generator,
-    noise: float,
-    partial: float,
+    data: SplitData, indices: Sequence[int], cfg: AbstractionConfig, generator: torch.Generator
 ) -> Tensor:
-    """Training inputs (B, count, 3) of the shapes at ``indices``, drawn in that order
-    from ``generator``; each is a partial view with probability ``partial``."""
+    """Training inputs of the shapes at ``indices``, drawn in that order from
+    ``generator``: clouds (B, points, 3), each a partial view with probability
+    ``cfg.partial``; or images (B, S, S) uint8, one random view a shape."""
+    if cfg.input == "image":
+        views = [int(torch.randint(cfg.views, (), generator=generator)) for _ in indices]
+        return view_batch([data.renders[i] for i in indices], views)
     out = []
     for i in indices:
-        view = bool(torch.rand((), generator=generator) < partial)
+        view = bool(torch.rand((), generator=generator) < cfg.partial)
         points = torch.from_numpy(data.clouds[i].points)
-        out.append(sample_input(points, count, generator, noise, view)[0])
+        out.append(sample_input(points, cfg.points, generator, cfg.noise, view)[0])
     return torch.stack(out)
 
 
@@ -217,6 +301,21 @@ def fixed_input_batch(
     return torch.stack([fixed_input(data.clouds[i], count, partial, seed, i)[0] for i in indices])
 
 
+def fixed_image_batch(data: SplitData, indices: Sequence[int], views: int, seed: int) -> Tensor:
+    """The fixed view (:func:`fixed_view`) of each shape at ``indices``: (B, S, S) uint8."""
+    chosen = [fixed_view(seed, i, views) for i in indices]
+    return view_batch([data.renders[i] for i in indices], chosen)
+
+
+def validation_batch(
+    data: SplitData, indices: Sequence[int], cfg: AbstractionConfig, column: str
+) -> Tensor:
+    """The fixed inputs of validation column ``column`` (:data:`VALIDATION_COLUMNS`)."""
+    if cfg.input == "image":
+        return fixed_image_batch(data, indices, cfg.views, cfg.seed)
+    return fixed_input_batch(data, indices, cfg.points, column == "val_partial", cfg.seed)
+
+
 def latent_loss(pred: Tensor, target: Tensor) -> Tensor:
     """Per-shape squared distance (B,) between predicted and target codes (B, Z)."""
     return ((pred - target) ** 2).sum(dim=-1)
@@ -229,15 +328,16 @@ def latent_loss(pred: Tensor, target: Tensor) -> Tensor:
 def _validate(encoder, data: SplitData, cfg: AbstractionConfig, device) -> dict[str, float]:
     encoder.eval()
     result = {}
+    columns = VALIDATION_COLUMNS[cfg.input]
     with torch.no_grad():
-        for name, partial in (("val_full", False), ("val_partial", True)):
+        for name in columns:
             total = 0.0
             for start in range(0, len(data.shapes), cfg.batch_size):
                 idx = list(range(start, min(start + cfg.batch_size, len(data.shapes))))
-                clouds = fixed_input_batch(data, idx, cfg.points, partial, cfg.seed).to(device)
-                total += float(latent_loss(encoder(clouds), data.targets[idx]).sum())
+                inputs = validation_batch(data, idx, cfg, name).to(device)
+                total += float(latent_loss(encoder(inputs), data.targets[idx]).sum())
             result[name] = total / len(data.shapes)
-    result["val_loss"] = (result["val_full"] + result["val_partial"]) / 2
+    result["val_loss"] = sum(result[name] for name in columns) / len(columns)
     return result
 
 
@@ -250,8 +350,8 @@ def _train_epoch(
     total = 0.0
     for start in range(0, len(order), cfg.batch_size):
         idx = order[start : start + cfg.batch_size]
-        clouds = input_batch(data, idx, cfg.points, generator, cfg.noise, cfg.partial).to(device)
-        loss = latent_loss(encoder(clouds), data.targets[idx])
+        inputs = input_batch(data, idx, cfg, generator).to(device)
+        loss = latent_loss(encoder(inputs), data.targets[idx])
         mean = loss.mean()
         if not torch.isfinite(mean):
             raise FloatingPointError(f"non-finite loss in epoch {epoch + 1}")
@@ -293,17 +393,20 @@ def train_abstraction(
     on_step: Callable[[int, float], None] | None = None,
     log: Callable[[str], None] = print,
 ) -> list[dict]:
-    """Train (or resume) the point encoder as ``cfg`` says; returns every epoch's metrics
-    row so far (numbers)."""
+    """Train (or resume) the encoder as ``cfg`` says; returns every epoch's metrics row
+    so far (numbers)."""
     cfg = _resolved(cfg, resume)
     device = resolve_device(cfg.device)
     out = Path(cfg.out)
+    columns = metrics_columns(cfg.input)
     vae = freeze(load_run_model(cfg.run, device))
-    train_data = load_split(cfg, vae, "train")
-    val_data = load_split(cfg, vae, "val")
     torch.manual_seed(cfg.seed)
-    encoder_config = PointNet2Config.from_dict({**cfg.encoder, "out": vae.config.latent})
-    encoder = PointNet2Encoder(encoder_config).to(device)
+    encoder, encoder_config = build_encoder(cfg, vae.config.latent)
+    if cfg.init_weights and not resume:
+        load_init_weights(encoder, cfg.init_weights)
+    encoder = encoder.to(device)
+    train_data = load_split(cfg, vae, "train", log=log)
+    val_data = load_split(cfg, vae, "val", log=log)
     optimizer = torch.optim.Adam(encoder.parameters(), lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, cfg.lr_step, cfg.lr_gamma)
     start, best, rows = 0, math.inf, []
@@ -320,14 +423,14 @@ def train_abstraction(
         row = {"epoch": epoch + 1, "lr": lr, "train_loss": train_loss}
         row.update(_validate(encoder, val_data, cfg, device))
         row["seconds"] = time.perf_counter() - began
-        rows.append({k: row[k] for k in METRICS_COLUMNS})
+        rows.append({k: row[k] for k in columns})
         improved = row["val_loss"] < best
         best = min(best, row["val_loss"])
-        text = metrics_text(METRICS_COLUMNS, [_formatted(r) for r in rows])
+        text = metrics_text(columns, [_formatted(r) for r in rows])
         payload = {
             "epoch": epoch + 1,
             "config": cfg.to_json(),
-            "encoder_config": json.dumps(encoder_config.to_dict(), sort_keys=True),
+            "encoder_config": json.dumps(encoder_config, sort_keys=True),
             "encoder": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
             "vae_config": vae.config.to_json(),
             "vae_model": vae_weights,
@@ -340,11 +443,10 @@ def train_abstraction(
         if improved:
             save_checkpoint_file(out / ABSTRACTION_RUN.best, ABSTRACTION_RUN, payload)
         save_checkpoint_file(out / ABSTRACTION_RUN.last, ABSTRACTION_RUN, payload)
-        write_metrics(out / ABSTRACTION_RUN.metrics, METRICS_COLUMNS, [_formatted(r) for r in rows])
-        log(
-            f"epoch {epoch + 1}: train {train_loss:.4f}  val {row['val_full']:.4f} (full)"
-            f" {row['val_partial']:.4f} (partial)" + ("  (best)" if improved else "")
-        )
+        write_metrics(out / ABSTRACTION_RUN.metrics, columns, [_formatted(r) for r in rows])
+        val = " ".join(f"{row[c]:.4f} ({c[4:]})" for c in VALIDATION_COLUMNS[cfg.input])
+        best_note = "  (best)" if improved else ""
+        log(f"epoch {epoch + 1}: train {train_loss:.4f}  val {val}{best_note}")
     return rows
 
 
