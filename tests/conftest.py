@@ -3,6 +3,9 @@
 import pytest
 import torch
 
+# The abstraction tests' box auto-encoder run (built once per session, only read).
+from abstraction_runs import vae_run  # noqa: F401
+
 
 @pytest.fixture(scope="module")
 def one_torch_thread():

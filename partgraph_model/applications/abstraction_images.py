@@ -171,4 +171,4 @@ def read_image(path: str | os.PathLike, size: int) -> np.ndarray:
     square = Image.new("RGBA", (side, side), (255, 255, 255, 255))
     square.alpha_composite(rgba, ((side - rgba.size[0]) // 2, (side - rgba.size[1]) // 2))
     grey = square.convert("L").resize((size, size), Image.Resampling.BILINEAR)
-    return np.asarray(grey, dtype=np.uint8)
+    return np.array(grey, dtype=np.uint8)  # a writable copy (torch.from_numpy wants one)

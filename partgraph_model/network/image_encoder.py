@@ -7,7 +7,7 @@ definition is used, none of its compiled operators. From scratch by default;
 checkpoint, say): every layer but the classifier ``fc`` (whose size is the latent's
 here) must match. Nothing is ever downloaded.
 
-Inputs are greyscale images (B, H, W) uint8 or float in [0, 1], H = W >= 32; they are
+Inputs are greyscale images (B, H, W) uint8 or float in [0, 1], H = W >= 64; they are
 repeated over the 3 colour channels and normalised with the ImageNet mean and std (what
 ImageNet weights expect; harmless from scratch).
 """
@@ -25,8 +25,10 @@ from partgraph.errors import PartgraphError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-MIN_IMAGE_SIZE = 32
-"""ResNet-18 halves the image five times; below 32 pixels nothing is left to pool."""
+MIN_IMAGE_SIZE = 64
+"""ResNet-18 halves the image five times: from 64 pixels on its last block still sees
+2 x 2 cells, so training batch norm has more than one value a channel even when a batch
+holds one shape (the last batch of an epoch may)."""
 
 _SHIM_LIBRARY = None
 """Keeps the operator schemas of :func:`_import_resnet18` alive (a torch Library

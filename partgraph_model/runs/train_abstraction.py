@@ -200,8 +200,9 @@ def load_abstraction(
     payload = load_checkpoint_file(path, ABSTRACTION_RUN)
     try:
         config = AbstractionConfig.from_dict(json.loads(payload["config"]))
-        encoder = encoder_from_config(json.loads(payload["encoder_config"]))
-        encoder.load_state_dict(payload["encoder"])
+        with torch.device("meta"):  # no initialisation of weights about to be replaced
+            encoder = encoder_from_config(json.loads(payload["encoder_config"]))
+        encoder.load_state_dict(payload["encoder"], assign=True)
         vae_payload = {"config": payload["vae_config"], "model": payload["vae_model"]}
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: bad abstraction checkpoint: {exc}") from None
