@@ -18,8 +18,8 @@ from cli.main import cli
 from partgraph.io.partnet import read_partnet_shape
 from partgraph_model.applications.abstract import (
     ImageAbstraction,
-    _check_input_kind,
     abstract_file,
+    check_input_kind,
 )
 from partgraph_model.applications.abstraction_clouds import CloudError
 from partgraph_model.applications.abstraction_images import (
@@ -159,9 +159,9 @@ def test_inputs_of_the_other_kind_are_refused(tmp_path):
         return AbstractionModel(None, None, AbstractionConfig(run="", out="", input=kind))
 
     with pytest.raises(ImageError, match="reads images"):
-        _check_input_kind(model("image"), tmp_path / "cloud.ply")
+        check_input_kind(model("image"), tmp_path / "cloud.ply")
     with pytest.raises(CloudError, match="--input image"):
-        _check_input_kind(model("points"), tmp_path / "photo.jpg")
+        check_input_kind(model("points"), tmp_path / "photo.jpg")
     with pytest.raises(RunError, match="image input"):
         AbstractionConfig(run="", out="", input="points", init_weights="w.pt")
     with pytest.raises(RunError, match="image_size"):

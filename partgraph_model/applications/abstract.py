@@ -285,7 +285,7 @@ def write_image_abstraction(
     return [*written, png]
 
 
-def _check_input_kind(model: AbstractionModel, path: Path) -> None:
+def check_input_kind(model: AbstractionModel, path: Path) -> None:
     """The run must read what the file holds (images, or clouds and meshes)."""
     is_image = path.suffix.lower() in IMAGE_SUFFIXES
     if model.config.input == "image" and not is_image:
@@ -310,7 +310,7 @@ def abstract_file(
     """Read, abstract and write one input file (named after the file's stem): a cloud or
     mesh for a point run, an image for an image run."""
     path = Path(path)
-    _check_input_kind(model, path)
+    check_input_kind(model, path)
     if model.config.input == "image":
         image = read_image(path, model.config.image_size)
         result = abstract_image(model, image, path.stem)

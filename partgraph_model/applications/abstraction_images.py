@@ -49,8 +49,9 @@ class ImageError(PartgraphError, ValueError):
 @dataclass(frozen=True)
 class RenderSettings:
     """Everything a render depends on: image side ``size`` (pixels), ``views`` a shape,
-    elevation range (degrees), distance range (x bounding-sphere radius), the seed, and
-    the PartNet root of the meshes ("" = leaf boxes)."""
+    elevation range (degrees), distance range (x bounding-sphere radius), the seed, the
+    PartNet root of the meshes ("" = leaf boxes) and the dataset whose boxes they are
+    (shapes of two datasets may share a name)."""
 
     size: int = 128
     views: int = 24
@@ -58,6 +59,7 @@ class RenderSettings:
     distance: tuple[float, float] = (1.2, 2.0)
     seed: int = 0
     meshes: str = ""
+    dataset: str = ""
 
     def digest(self) -> str:
         text = json.dumps({**asdict(self), "format": RENDER_FORMAT}, sort_keys=True)

@@ -147,7 +147,9 @@ class AbstractionConfig:
 
     def render_settings(self) -> RenderSettings:
         """How this run renders shapes (``image`` input)."""
-        return RenderSettings(self.image_size, self.views, seed=self.seed, meshes=self.meshes)
+        return RenderSettings(
+            self.image_size, self.views, seed=self.seed, meshes=self.meshes, dataset=self.dataset
+        )
 
 
 def build_encoder(cfg: AbstractionConfig, latent: int) -> tuple[nn.Module, dict[str, Any]]:
