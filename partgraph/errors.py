@@ -12,3 +12,10 @@ from __future__ import annotations
 
 class PartgraphError(Exception):
     """Bad input or settings: the message names the file, shape or part and the reason."""
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of ``exc``'s message, else its type name: the reason a library's
+    exception gives, short enough for a one-line error."""
+    text = str(exc)
+    return text.splitlines()[0] if text.strip() else type(exc).__name__

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from partgraph.errors import first_line
 from partgraph.export import render_preview
 from partgraph.geometry.sampling import ZeroAreaError, sample_surface
 from partgraph.hierarchy import PartMesh, Shape
@@ -151,7 +152,7 @@ def read_cloud(
     except CloudError:
         raise
     except Exception as exc:  # numpy and trimesh raise many types for unreadable files
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = first_line(exc)
         raise CloudError(f"{path}: cannot read the file ({reason})") from None
     return check_cloud(points, str(path))
 

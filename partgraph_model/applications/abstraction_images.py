@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from partgraph.dataset.config import shape_seed
-from partgraph.errors import PartgraphError
+from partgraph.errors import PartgraphError, first_line
 from partgraph.export import box_triangles
 from partgraph.geometry.distance import bounding_sphere
 from partgraph.geometry.render import random_cameras, render
@@ -143,13 +143,6 @@ def view_batch(renders: list[np.ndarray], views: list[int]) -> Tensor:
     return torch.from_numpy(np.stack([r[v] for r, v in zip(renders, views, strict=True)]))
 
 
-def fixed_view(seed: int, index: int, views: int) -> int:
-    """The view of shape number ``index`` used to validate and evaluate: drawn from a
-    generator seeded by (seed, index), as the fixed point inputs are."""
-    generator = torch.Generator().manual_seed(seed * 7919 + index)
-    return int(torch.randint(views, (), generator=generator))
-
-
 def read_image(path: str | os.PathLike, size: int) -> np.ndarray:
     """A .png/.jpg as the encoder's input (size, size) uint8: greyscale, padded to a
     square with white (centred), resized (bilinear, antialiased). ImageError naming the
@@ -165,7 +158,7 @@ def read_image(path: str | os.PathLike, size: int) -> np.ndarray:
         with Image.open(path) as opened:
             rgba = opened.convert("RGBA")
     except (UnidentifiedImageError, OSError, ValueError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = first_line(exc)
         raise ImageError(f"{path}: cannot read the image ({reason})") from None
     side = max(rgba.size)
     if min(rgba.size) < 1:

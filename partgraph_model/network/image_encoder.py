@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from partgraph.errors import PartgraphError
+from partgraph.errors import PartgraphError, first_line
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -102,7 +102,7 @@ def load_init_weights(encoder: ImageEncoder, path: str | os.PathLike) -> None:
     except FileNotFoundError:
         raise ImageEncoderError(f"{path}: no such weights file") from None
     except Exception as exc:  # torch raises many types for a file that is not a state dict
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = first_line(exc)
         raise ImageEncoderError(f"{path}: cannot read the weights ({reason})") from None
     for key in ("state_dict", "model"):
         if isinstance(raw, dict) and isinstance(raw.get(key), dict):

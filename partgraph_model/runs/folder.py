@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from partgraph.errors import PartgraphError
+from partgraph.errors import PartgraphError, first_line
 from partgraph.io.atomic import write_atomic, write_text_atomic
 
 
@@ -147,7 +147,7 @@ def load_checkpoint_file(path: str | os.PathLike, layout: RunLayout) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt or unsafe files
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        reason = first_line(exc)
         raise CheckpointError(
             f"cannot load checkpoint {path}: it cannot be loaded safely ({reason})"
         ) from None

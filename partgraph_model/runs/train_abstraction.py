@@ -51,7 +51,6 @@ from partgraph_model.applications.abstraction_clouds import ShapeCloud, sample_i
 from partgraph_model.applications.abstraction_images import (
     RenderCache,
     RenderSettings,
-    fixed_view,
     view_batch,
 )
 from partgraph_model.data import load_shapes
@@ -287,13 +286,19 @@ def input_batch(
     return torch.stack(out)
 
 
+def fixed_generator(seed: int, index: int) -> torch.Generator:
+    """The generator of the fixed inputs (validation, evaluation) of shape number
+    ``index``, seeded by (seed, index)."""
+    return torch.Generator().manual_seed(seed * 7919 + index)
+
+
 def fixed_input(
     cloud: ShapeCloud, count: int, partial: bool, seed: int, index: int
 ) -> tuple[Tensor, Tensor]:
-    """The fixed (validation, evaluation) input of shape number ``index``: drawn from a
-    generator seeded by (seed, index), without noise; the input (count, 3) and each
-    input point's row in ``cloud`` (count,)."""
-    generator = torch.Generator().manual_seed(seed * 7919 + index)
+    """The fixed input of shape number ``index``: drawn from :func:`fixed_generator`,
+    without noise; the input (count, 3) and each input point's row in ``cloud``
+    (count,)."""
+    generator = fixed_generator(seed, index)
     return sample_input(torch.from_numpy(cloud.points), count, generator, 0.0, partial)
 
 
@@ -305,8 +310,9 @@ def fixed_input_batch(
 
 
 def fixed_image_batch(data: SplitData, indices: Sequence[int], views: int, seed: int) -> Tensor:
-    """The fixed view (:func:`fixed_view`) of each shape at ``indices``: (B, S, S) uint8."""
-    chosen = [fixed_view(seed, i, views) for i in indices]
+    """The fixed view of each shape at ``indices`` (one of ``views``, drawn from
+    :func:`fixed_generator`): (B, S, S) uint8."""
+    chosen = [int(torch.randint(views, (), generator=fixed_generator(seed, i))) for i in indices]
     return view_batch([data.renders[i] for i in indices], chosen)
 
 
