@@ -84,7 +84,8 @@ def image_run(vae_run, tmp_path_factory) -> Path:
         "--seed", "4", "--points", "256", "--no-progress", "--device", "cpu",
     ])  # fmt: skip
     assert done.exit_code == 0, done.output
-    assert "rendered 5 shapes x 3 views" in done.output and "done: 2 epochs" in done.output
+    assert "rendered 5 shapes x 3 views" in done.output and "5 leaf boxes" in done.output
+    assert "done: 2 epochs" in done.output
     return out
 
 
@@ -97,6 +98,9 @@ def test_shape_triangles_are_the_partnet_mesh_else_the_leaf_boxes(tmp_path):
     triangles, source = shape_triangles(shape, FIXTURES)
     mesh = shape.root.subtree_mesh()
     assert source == "mesh" and np.array_equal(triangles, mesh.vertices[mesh.faces])
+    cache = RenderCache(tmp_path, RenderSettings(size=32, views=2, meshes=str(FIXTURES)))
+    images, source = cache.renders(shape)
+    assert source == "mesh" and images.shape == (2, 32, 32) and (images < 255).sum() > 20
     boxes = random_shape(2)
     triangles, source = shape_triangles(boxes, FIXTURES)  # not a PartNet shape there
     assert source == "boxes" and triangles.shape == (12 * len(boxes.leaves()), 3, 3)
@@ -115,16 +119,16 @@ def test_renders_are_deterministic_per_seed():
 def test_render_cache_reuses_and_invalidates(tmp_path):
     shape = random_shape(4)
     cache = RenderCache(tmp_path, SMALL)
-    first, fresh = cache.renders(shape)
-    assert fresh and (cache.folder / f"{shape.name}.npy").is_file()
-    again, fresh = cache.renders(shape)
-    assert not fresh and np.array_equal(first, again)
+    first, source = cache.renders(shape)
+    assert source == "boxes" and (cache.folder / f"{shape.name}.npy").is_file()
+    again, source = cache.renders(shape)
+    assert source == "cache" and np.array_equal(first, again)
     bigger = RenderCache(tmp_path, RenderSettings(size=40, views=3, seed=2))
-    images, fresh = bigger.renders(shape)
-    assert fresh and images.shape == (3, 40, 40) and bigger.folder != cache.folder
+    images, source = bigger.renders(shape)
+    assert source == "boxes" and images.shape == (3, 40, 40) and bigger.folder != cache.folder
     (cache.folder / f"{shape.name}.npy").write_bytes(b"half-written")
-    repaired, fresh = cache.renders(shape)
-    assert fresh and np.array_equal(repaired, first)
+    repaired, source = cache.renders(shape)
+    assert source == "boxes" and np.array_equal(repaired, first)
     assert json.loads((cache.folder / "settings.json").read_text())["size"] == 32
 
 

@@ -117,16 +117,16 @@ class RenderCache:
     def folder(self) -> Path:
         return self.root / self.settings.digest()
 
-    def renders(self, shape: Shape) -> tuple[np.ndarray, bool]:
-        """The renders (views, size, size) uint8 of ``shape`` and whether they were
-        rendered now (False: read from the cache)."""
+    def renders(self, shape: Shape) -> tuple[np.ndarray, str]:
+        """The renders (views, size, size) uint8 of ``shape`` and where they come from:
+        ``"cache"``, or rendered now from ``"mesh"`` or ``"boxes"``."""
         path = self.folder / f"{shape.name}.npy"
         want = (self.settings.views, self.settings.size, self.settings.size)
         if path.is_file():
             try:
                 cached = np.load(path, allow_pickle=False)
                 if cached.shape == want and cached.dtype == np.uint8:
-                    return cached, False
+                    return cached, "cache"
             except (OSError, ValueError):
                 pass  # unreadable: rendered again and replaced
         triangles, source = shape_triangles(shape, self.settings.meshes)
@@ -135,7 +135,7 @@ class RenderCache:
             text = json.dumps({**asdict(self.settings), "format": RENDER_FORMAT}, indent=2)
             write_text_atomic(self.folder / "settings.json", text + "\n")
         write_bytes_atomic(path, _npy_bytes(images))
-        return images, True
+        return images, source
 
 
 def view_batch(renders: list[np.ndarray], views: list[int]) -> Tensor:

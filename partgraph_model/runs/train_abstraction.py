@@ -255,16 +255,18 @@ def load_split(
     data = SplitData(shapes, clouds, latent_means(vae, shapes))
     if cfg.input == "image":
         cache = RenderCache(Path(renders or Path(cfg.out) / RENDERS_DIR), cfg.render_settings())
-        began, made = time.perf_counter(), 0
+        began, sources = time.perf_counter(), []
         data.renders = []
         for shape in shapes:
-            images, fresh = cache.renders(shape)
+            images, source = cache.renders(shape)
             data.renders.append(images)
-            made += fresh
+            sources.append(source)
+        made = len(sources) - sources.count("cache")
         if made:
             log(
                 f"{split}: rendered {made} shapes x {cfg.views} views in"
-                f" {time.perf_counter() - began:.1f} s ({len(shapes) - made} cached)"
+                f" {time.perf_counter() - began:.1f} s ({sources.count('mesh')} meshes,"
+                f" {sources.count('boxes')} leaf boxes; {sources.count('cache')} cached)"
             )
     return data
 
