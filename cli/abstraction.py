@@ -22,14 +22,16 @@ _DEFAULTS = AbstractionConfig(run="", out="")
               help="Dataset root (default: the one RUN was trained on).")  # fmt: skip
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Run folder.")
 @click.option("--points", default=_DEFAULTS.points, show_default=True,
-              help="Points in every input cloud.")  # fmt: skip
+              help="Points in every input cloud (image input: in the surface cloud that"
+              " eval-abstraction compares with).")  # fmt: skip
 @click.option("--epochs", default=_DEFAULTS.epochs, show_default=True)
 @click.option("--batch-size", default=_DEFAULTS.batch_size, show_default=True)
 @click.option("--lr", default=_DEFAULTS.lr, show_default=True, help="Adam learning rate.")
 @click.option("--noise", default=_DEFAULTS.noise, show_default=True,
-              help="Std of the Gaussian noise added to training inputs (shape units).")  # fmt: skip
+              help="Point input: std of the Gaussian noise added to training inputs (shape"
+              " units).")  # fmt: skip
 @click.option("--partial", default=_DEFAULTS.partial, show_default=True,
-              help="Probability that a training input is a partial view.")  # fmt: skip
+              help="Point input: probability that a training input is a partial view.")  # fmt: skip
 @click.option("--image-size", default=_DEFAULTS.image_size, show_default=True,
               help="Image input: side of the square greyscale renders (pixels).")  # fmt: skip
 @click.option("--views", default=_DEFAULTS.views, show_default=True,
