@@ -146,7 +146,7 @@ def test_read_image_pads_greys_and_resizes(tmp_path):
     [
         ("bad.png", b"not an image", "cannot read the image"),
         ("missing.png", None, "no such file"),
-        ("cloud.bmp", b"BM", "not an image"),
+        ("cloud.bmp", b"BM", "unsupported image format '.bmp'"),
     ],
 )
 def test_bad_images_are_refused_naming_the_file(tmp_path, name, content, reason):

@@ -153,7 +153,9 @@ def read_image(path: str | os.PathLike, size: int) -> np.ndarray:
     if not path.is_file():
         raise ImageError(f"{path}: no such file")
     if path.suffix.lower() not in IMAGE_SUFFIXES:
-        raise ImageError(f"{path}: not an image ({', '.join(IMAGE_SUFFIXES)})")
+        raise ImageError(
+            f"{path}: unsupported image format {path.suffix!r}; use {', '.join(IMAGE_SUFFIXES)}"
+        )
     try:
         with Image.open(path) as opened:
             rgba = opened.convert("RGBA")
