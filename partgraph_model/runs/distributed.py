@@ -44,7 +44,7 @@ from typing import TypeVar
 import torch
 import torch.distributed as dist
 
-from partgraph.errors import PartgraphError
+from partgraph.errors import PartgraphError, first_line
 from partgraph_model.runs.device import resolve_device
 
 TIMEOUT_ENV = "PARTGRAPH_DIST_TIMEOUT"
@@ -165,7 +165,7 @@ class Ranks:
         except RuntimeError as exc:  # DistBackendError and Gloo/NCCL errors are RuntimeErrors
             raise DistributedError(
                 f"rank {self.rank} of {self.world}: {what} failed: another rank stopped or"
-                f" did not answer within {self.timeout_s:g} s ({_first_line(exc)})"
+                f" did not answer within {self.timeout_s:g} s ({first_line(exc)})"
             ) from None
 
 
@@ -181,11 +181,6 @@ def _weighted_grad(param: torch.nn.Parameter, weight: float) -> torch.Tensor:
     if param.grad is None:
         return param.new_zeros(param.numel())
     return (param.grad.detach() * weight).reshape(-1)
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _collective_device() -> torch.device:
@@ -217,7 +212,7 @@ def process_group(device: torch.device) -> Iterator[Ranks]:
     except (RuntimeError, ValueError) as exc:
         raise DistributedError(
             f"rank {ranks.rank} of {world}: cannot join the {backend} process group within"
-            f" {ranks.timeout_s:g} s ({_first_line(exc)})"
+            f" {ranks.timeout_s:g} s ({first_line(exc)})"
         ) from None
     try:
         yield ranks
