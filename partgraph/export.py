@@ -117,7 +117,13 @@ def _extent(shape: Shape) -> float:
     return float(max(coords, default=1.0)) or 1.0
 
 
-def _draw_shape(ax, shape: Shape, colors, view: str) -> None:
+HIGHLIGHT_EDGE = (0.9, 0.05, 0.05, 1.0)
+"""Edge colour of highlighted boxes in previews (red)."""
+
+
+def _draw_shape(
+    ax, shape: Shape, colors, view: str, highlight: frozenset[int] = frozenset()
+) -> None:
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     for part in _drawn_parts(shape):
@@ -126,8 +132,10 @@ def _draw_shape(ax, shape: Shape, colors, view: str) -> None:
             quads = _to_plot(part.box.corners())[
                 [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
             ]
+            marked = part.id in highlight
+            edge, width = (HIGHLIGHT_EDGE, 1.6) if marked else ((*rgb * 0.6, 1.0), 0.4)
             ax.add_collection3d(
-                Poly3DCollection(quads, facecolor=(*rgb, 0.55), edgecolor=(*rgb * 0.6, 1.0), lw=0.4)
+                Poly3DCollection(quads, facecolor=(*rgb, 0.55), edgecolor=edge, lw=width)
             )
         if part.points is not None:
             pts = _to_plot(np.asarray(part.points))
@@ -157,9 +165,11 @@ def render_preview(
     titles: list[str] | None = None,
     views: tuple[str, ...] | None = None,
     columns: int | None = None,
+    highlight: list[frozenset[int]] | None = None,
 ) -> Path:
     """Write a PNG: one shape in several ``views`` (default front, side, iso), or a grid
-    of many shapes (default one iso view each), with a legend of the labels shown."""
+    of many shapes (default one iso view each), with a legend of the labels shown.
+    ``highlight``: per shape, the ids of leaves whose boxes get a red outline."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -179,7 +189,8 @@ def render_preview(
     fig = plt.figure(figsize=(width, 2.6 * rows), dpi=100)
     for k, (shape, index, view) in enumerate(panels):
         ax = fig.add_subplot(rows, columns, k + 1, projection="3d")
-        _draw_shape(ax, shape, label_colors(shape.category), view)
+        marked = highlight[index] if highlight else frozenset()
+        _draw_shape(ax, shape, label_colors(shape.category), view, marked)
         title = titles[index] if titles else shape.name
         ax.set_title(f"{title} ({view})" if len(views) > 1 else title, fontsize=8)
     handles = [Patch(color=np.array(rgb) / 255.0, label=label) for label, rgb in legend.items()]

@@ -158,7 +158,8 @@ class Abstraction:
     """A decoded hierarchy (dataset frame) and the input's segmentation by its leaves.
 
     ``points`` (N, 3) the input as given; ``normalized`` (N, 3) in the dataset frame
-    (``(points - centre) * scale``); ``leaf`` (N,) node id of each point's leaf."""
+    (``(points - centre) * scale``); ``leaf`` (N,) node id of each point's leaf;
+    ``code`` (Z,) the latent code the hierarchy was decoded from."""
 
     shape: Shape
     points: np.ndarray
@@ -166,6 +167,7 @@ class Abstraction:
     leaf: np.ndarray
     centre: np.ndarray
     scale: float
+    code: torch.Tensor | None = None
 
 
 def abstract_cloud(
@@ -185,8 +187,10 @@ def abstract_cloud(
         normalized, centre, scale = points.astype(np.float32), np.zeros(3), 1.0
     cloud = torch.from_numpy(np.ascontiguousarray(normalized, dtype=np.float32))
     subset = subset_indices(len(cloud), model.config.points, torch.Generator().manual_seed(seed))
-    shape = model.abstract(cloud[subset][None], [name])[0]
-    return Abstraction(shape, points, normalized, nearest_leaf(cloud, shape), centre, scale)
+    code = model.encode_points(cloud[subset][None])
+    shape = model.vae.decode(code, [name])[0]
+    leaf = nearest_leaf(cloud, shape)
+    return Abstraction(shape, points, normalized, leaf, centre, scale, code[0].cpu())
 
 
 def segmented_input(result: Abstraction) -> Shape:

@@ -1,0 +1,184 @@
+"""Benchmark structure-preserving editing (``partgraph edit``; not a test).
+
+Generates ``--chairs`` procedural fixture chairs, builds a StructureNet dataset from
+them (``partgraph.dataset.build_dataset``) and trains the box VAE on its train split
+(or takes a trained run with ``--run RUN --dataset DATASET``). On the held-out shapes
+(val and test splits) it applies a fixed set of edits to each shape whose
+reconstruction has the part:
+
+* lengthen the legs: the first ``leg`` scaled 1.25x along y;
+* widen the seat: ``chair_seat`` scaled 1.2x along x;
+* raise the back: ``chair_back`` moved up by 0.08;
+* rotate an arm: the first part under ``chair_arm`` turned 10 degrees about z;
+
+and prints, with the default settings of :class:`EditSettings`:
+
+* the wall time of one edit (reconstruction, optimisation, final decode) of the
+  held-out shape nearest 30 parts (median of ``--repeats``; target < 5 s on a CPU);
+* the fraction of edits whose box reaches its target (box chamfer below
+  ``REACHED_TOLERANCE``; target >= 90%);
+* the fraction of edits whose symmetric partners follow (each partner ends within
+  ``FOLLOW_FRACTION`` of its start distance from the target mapped by the symmetry;
+  over edits of parts that have partners; target >= 90%);
+* the structure-consistency residuals (symmetry + adjacency terms of L_sc, over the
+  reconstruction's relations) of the naive edit (change the one box, touch nothing
+  else) against the optimised edit, as the ratio of their means over all edits, and
+  of their excess over the reconstruction's own residuals (target >= 5x).
+
+    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--threads 2]
+
+About 5 minutes on 2 CPU cores (most of it training).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+EDITS = {
+    "lengthen legs": dict(selector="leg[0]", scale=(1.0, 1.25, 1.0)),
+    "widen seat": dict(selector="chair_seat", scale=(1.2, 1.0, 1.0)),
+    "raise back": dict(selector="chair_back", translate=(0.0, 0.08, 0.0)),
+    "rotate arm": dict(selector="chair_arm/...[0]", rotate=(2, 10.0)),
+}
+
+
+def build_run(args, tmp: Path) -> tuple[Path, Path]:
+    """A trained run and its dataset root."""
+    from partgraph.dataset import BuildConfig, build_dataset
+    from partgraph.fixtures.generate import generate
+    from partgraph_model.network.model import ModelConfig
+    from partgraph_model.runs.train import TrainConfig, train
+
+    began = time.perf_counter()
+    generate(tmp / "partnet", args.chairs, seed=0, categories=["Chair"])
+    root = tmp / "dataset"
+    build_dataset(BuildConfig(partnet_root=tmp / "partnet", out=root, workers=2, quiet=True))
+    print(f"dataset: {args.chairs} fixture chairs in {time.perf_counter() - began:.0f} s")
+    size = args.feature
+    cfg = TrainConfig(
+        dataset=str(root), category="Chair", out=str(tmp / "run"), epochs=args.epochs,
+        batch_size=16, lr=args.train_lr, lr_decay_every=max(1, args.epochs // 2), device="cpu",
+        model=ModelConfig(feature=size, hidden=size, latent=size), clean_subset=False,
+    )  # fmt: skip
+    began = time.perf_counter()
+    train(cfg, progress=False, log=lambda _: None)
+    print(f"box VAE: {args.epochs} epochs in {time.perf_counter() - began:.0f} s")
+    return tmp / "run", root
+
+
+def held_out(root: Path, model):
+    from partgraph_model.data import load_shapes
+
+    shapes = []
+    for split in ("val", "test"):
+        shapes += load_shapes(root, "Chair", split, model.semantics, clean=False)
+    return shapes
+
+
+def mean(values) -> float:
+    values = list(values)
+    return statistics.fmean(values) if values else float("nan")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--chairs", type=int, default=48, help="fixture chairs generated")
+    parser.add_argument("--epochs", type=int, default=150)
+    parser.add_argument("--feature", type=int, default=256, help="VAE feature/latent size")
+    parser.add_argument("--train-lr", type=float, default=2e-3)
+    parser.add_argument("--run", default=None, help="a trained run instead of training one")
+    parser.add_argument("--dataset", default=None, help="the --run's dataset root")
+    parser.add_argument(
+        "--work", default=None, help="build and train in this folder (kept; reused next time)"
+    )
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+
+    import torch
+
+    from partgraph_model.applications.edit.report import FOLLOW_FRACTION, REACHED_TOLERANCE
+    from partgraph_model.applications.sample import reconstruct_shapes
+    from partgraph_model.edit import EditError, PartEdit, edit_report, edit_shape
+    from partgraph_model.runs.checkpoint import load_run_model
+
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory(prefix="edit_bench_") as tmp:
+        work = Path(args.work or tmp)
+        if args.run:
+            run, root = Path(args.run), Path(args.dataset)
+        elif (work / "run" / "last.pt").is_file():
+            run, root = work / "run", work / "dataset"
+        else:
+            run, root = build_run(args, work)
+        model = load_run_model(run)
+        shapes = held_out(root, model)
+        recons = reconstruct_shapes(model, shapes)
+        rows: dict[str, list[dict]] = {name: [] for name in EDITS}
+        times = []
+        for shape in shapes:
+            for name, spec in EDITS.items():
+                try:
+                    began = time.perf_counter()
+                    result = edit_shape(model, shape, [PartEdit(**spec)])
+                    times.append(time.perf_counter() - began)
+                except EditError:
+                    continue  # the reconstruction has no such part
+                rows[name].append(edit_report(model, result))
+
+        sizes = [len(r.parts()) for r in recons]
+        pick = min(range(len(shapes)), key=lambda i: abs(sizes[i] - 30))
+        spec = next(s for s in EDITS.values() if s["selector"] == "chair_back")
+        timing = []
+        for _ in range(args.repeats):
+            began = time.perf_counter()
+            edit_shape(model, shapes[pick], [PartEdit(**spec)])
+            timing.append(time.perf_counter() - began)
+
+    print(f"\n{len(shapes)} held-out shapes; reconstructions of {min(sizes)}-{max(sizes)} parts")
+    print(f"reached: box chamfer < {REACHED_TOLERANCE:g}; partners follow: end <="
+          f" {FOLLOW_FRACTION:g} x start distance to the mapped target")  # fmt: skip
+    header = (
+        f"{'edit':<15}{'n':>4}{'reached':>9}{'partners':>10}{'followed':>10}"
+        f"{'naive L_sc':>12}{'edited L_sc':>13}{'recon L_sc':>12}{'ratio':>8}{'excess x':>10}"
+    )
+    print(header)
+    print("-" * len(header))
+    all_rows = [r for name in EDITS for r in rows[name]]
+    for name, group in [*rows.items(), ("all", all_rows)]:
+        print(table_row(name, group))
+    print(
+        f"\none edit of {shapes[pick].name} ({sizes[pick]}-part reconstruction), default"
+        f" settings: median {statistics.median(timing):.2f} s of {args.repeats}"
+        f" (target < 5 s); mean over all edits {mean(times):.2f} s"
+    )
+
+
+def _sc(report: dict, which: str) -> float:
+    c = report["consistency"][which]
+    return c["sym"] + c["adj"]
+
+
+def table_row(name: str, group: list[dict]) -> str:
+    """One line of the table for the reports of one kind of edit."""
+    reached = mean(e["reached"] for r in group for e in r["edits"])
+    partners = [e for r in group for e in r["edits"] if e["partners"]]
+    followed = mean(all(p["followed"] for p in e["partners"]) for e in partners)
+    naive, edited = mean(_sc(r, "naive_edit") for r in group), mean(_sc(r, "edited") for r in group)
+    recon = mean(_sc(r, "reconstruction") for r in group)
+    excess_naive = mean(max(_sc(r, "naive_edit") - _sc(r, "reconstruction"), 0) for r in group)
+    excess_edit = mean(max(_sc(r, "edited") - _sc(r, "reconstruction"), 0) for r in group)
+    ratio = naive / edited if edited > 0 else float("inf")
+    excess = excess_naive / excess_edit if excess_edit > 0 else float("inf")
+    return (
+        f"{name:<15}{len(group):>4}{reached:>9.0%}{len(partners):>10}{followed:>10.0%}"
+        f"{naive:>12.2e}{edited:>13.2e}{recon:>12.2e}{ratio:>8.1f}{excess:>10.1f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

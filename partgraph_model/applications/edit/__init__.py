@@ -1,0 +1,1 @@
+"""Structure-preserving editing of box shapes and point clouds (``partgraph edit``)."""
