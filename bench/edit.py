@@ -25,7 +25,7 @@ and prints, with the default settings of :class:`EditSettings`:
   else) against the optimised edit, as the ratio of their means over all edits, and
   of their excess over the reconstruction's own residuals (target >= 5x).
 
-    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--threads 2]
+    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 10] [--work DIR]
 
 About 5 minutes on 2 CPU cores (most of it training).
 """
@@ -95,8 +95,11 @@ def main() -> None:
     parser.add_argument(
         "--work", default=None, help="build and train in this folder (kept; reused next time)"
     )
+    parser.add_argument("--shapes", type=int, default=10, help="held-out shapes edited")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--threads", type=int, default=1, help="1 suits a shared CPU (small tensor operations)"
+    )
     args = parser.parse_args()
 
     import torch
@@ -116,7 +119,7 @@ def main() -> None:
         else:
             run, root = build_run(args, work)
         model = load_run_model(run)
-        shapes = held_out(root, model)
+        shapes = held_out(root, model)[: args.shapes]
         recons = reconstruct_shapes(model, shapes)
         rows: dict[str, list[dict]] = {name: [] for name in EDITS}
         times = []

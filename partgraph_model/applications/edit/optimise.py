@@ -15,6 +15,12 @@ samples (the training box loss, :func:`~partgraph_model.ops.boxes.box_distance`)
 other parts move only as the decoder moves them: symmetric partners follow, attached
 parts stay attached, as far as the learned latent space ties them together.
 
+``L_sc`` counts only what each term rises *above the reconstruction's own value*
+(``relu(L_sym(z) - L_sym(z*)) + relu(L_adj(z) - L_adj(z*))``): the edit must not break
+relations, but it is not asked to repair the model's imperfect reconstruction (which
+would move parts nobody edited). So a zero edit has a zero objective with zero gradient
+at z*, and returns the reconstruction exactly.
+
 Deterministic: z starts at z* and Adam draws nothing; ``seed`` seeds torch anyway, and
 the run is made with torch's deterministic kernels.
 """
@@ -97,7 +103,8 @@ class EditResult:
     boxes replaced by their targets (the baseline); ``z_star`` / ``z`` (Z,) the codes;
     ``before_boxes`` / ``after_boxes`` (N, 10) the reconstruction's nodes decoded from
     z* and z along its slot paths; ``objective`` the total per step (steps + 1 values,
-    the first at z*); ``terms`` the final unweighted terms.
+    the first at z*); ``z`` is the iterate with the lowest of them; ``terms`` its
+    unweighted terms.
     """
 
     name: str
@@ -113,6 +120,7 @@ class EditResult:
     relations: StructureRelations
     settings: EditSettings
     objective: list[float] = field(default_factory=list)
+    best: float = float("nan")
     terms: dict[str, float] = field(default_factory=dict)
 
 
@@ -182,18 +190,22 @@ def _objective(
     relations: StructureRelations,
     nodes: Tensor,
     targets: Tensor,
+    baseline: dict[str, Tensor],
     settings: EditSettings,
 ) -> tuple[Tensor, dict[str, Tensor]]:
+    """The objective at z (module docstring) and its unweighted terms (``sym`` and
+    ``adj`` as they are, not less their ``baseline`` values at z*)."""
     boxes = decode_layout(model, z, layout)
     terms = {
         "latent": ((z - z_star) ** 2).sum(),
         "edit": box_distance(boxes[nodes], targets, model.cube).sum(),
         **consistency_terms(model, boxes, relations),
     }
+    rise = sum(torch.relu(terms[k] - baseline[k]) for k in ("sym", "adj"))
     total = (
         settings.latent_weight * terms["latent"]
         + settings.edit_weight * terms["edit"]
-        + settings.consistency_weight * (terms["sym"] + terms["adj"])
+        + settings.consistency_weight * rise
     )
     return total, terms
 
@@ -237,27 +249,33 @@ def edit_code(
     flags = _freeze(model)
     try:
         with deterministic_algorithms():
+            with torch.no_grad():
+                start = decode_layout(model, z_star, layout)
+                baseline = consistency_terms(model, start, relations)
+            args = (z_star, layout, relations, nodes, goal, baseline, settings)
             z = z_star.clone().requires_grad_(True)
             optimiser = torch.optim.Adam([z], lr=settings.lr)
-            history = []
-            for _ in range(settings.steps):
-                total, _ = _objective(model, z, z_star, layout, relations, nodes, goal, settings)
-                history.append(float(total))
+            history, best, best_z = [], float("inf"), z_star
+            for _ in range(settings.steps + 1):
+                total, _ = _objective(model, z, *args)
+                history.append(total.item())
+                if history[-1] < best:  # keep the best iterate: Adam may overshoot
+                    best, best_z = history[-1], z.detach().clone()
+                if len(history) > settings.steps:
+                    break
                 optimiser.zero_grad()
                 total.backward()
                 optimiser.step()
+            z = best_z
             with torch.no_grad():
-                total, terms = _objective(
-                    model, z, z_star, layout, relations, nodes, goal, settings
-                )
-                history.append(float(total))
-                before_boxes = decode_layout(model, z_star, layout).cpu().double().numpy()
+                _, terms = _objective(model, z, *args)
+                before_boxes = start.cpu().double().numpy()
                 after_boxes = decode_layout(model, z, layout).cpu().double().numpy()
                 (after,) = model.decode(z.detach(), [f"{name}_edited"])
     finally:
         _unfreeze(model, flags)
-    if not np.isfinite(history[-1]):
-        raise EditError(f"shape {name}: the optimisation diverged (objective {history[-1]})")
+    if not np.isfinite(best):
+        raise EditError(f"shape {name}: the objective is not finite ({history[0]}) at the start")
     return EditResult(
         name=name,
         before=before,
@@ -272,6 +290,7 @@ def edit_code(
         relations=relations,
         settings=settings,
         objective=history,
+        best=best,
         terms={k: float(v) for k, v in terms.items()},
     )
 

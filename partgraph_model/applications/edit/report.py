@@ -210,7 +210,7 @@ def edit_report(model: StructureNetVAE, result: EditResult) -> dict[str, object]
         "edits": [target_report(result, t, model) for t in result.targets],
         "reached_tolerance": REACHED_TOLERANCE,
         "latent_distance": float((result.z - result.z_star).norm()),
-        "objective": {"initial": result.objective[0], "final": result.objective[-1]},
+        "objective": {"initial": result.objective[0], "final": result.best},
         "terms": result.terms,
         "structure": structure_change(result.before, result.after),
         "consistency": {
