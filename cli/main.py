@@ -81,12 +81,6 @@ COMMANDS: dict[str, LazyCommand] = {
         "--part, between their part subtrees' features inside SHAPE_A): step_XX.json, box "
         "meshes and interpolation.png in OUT.",
     ),
-    "edit": LazyCommand(
-        "cli.edit:edit_command",
-        "Edit parts of the shape SHAPE.json (or point cloud) INPUT with the trained RUN, "
-        "keeping its structure: writes the edited hierarchy, box meshes, a before / target / "
-        "after PNG and a JSON report.",
-    ),
     "train-abstraction": LazyCommand(
         "cli.abstraction:train_abstraction_command",
         "Train a point-cloud encoder into the latent space of the trained box VAE RUN (kept "
@@ -103,6 +97,12 @@ COMMANDS: dict[str, LazyCommand] = {
         "Score the ABSTRACTION run on a held-out split: full and partial point inputs, a "
         "retrieval baseline and the auto-encoder's own reconstruction (chamfer, E_P/E_H/E_R, "
         "segmentation accuracy); prints a table and writes metrics.json.",
+    ),
+    "edit": LazyCommand(
+        "cli.edit:edit_command",
+        "Edit parts of the shape SHAPE.json (or point cloud) INPUT with the trained RUN, "
+        "keeping its structure: writes the edited hierarchy, box meshes, a before / target / "
+        "after PNG and a JSON report.",
     ),
 }
 

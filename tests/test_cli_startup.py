@@ -32,6 +32,7 @@ PIPELINE = [
     "train-abstraction",
     "abstract",
     "eval-abstraction",
+    "edit",
 ]
 HEAVY = ("numpy", "scipy", "trimesh", "open3d", "torch")
 

@@ -68,12 +68,12 @@ def moving_leaves(result: EditResult, move: str) -> list[int]:
 
 def move_points(abstraction: Abstraction, result: EditResult, leaves: list[int]) -> np.ndarray:
     """(N, 3) input-frame points with each listed leaf's segment mapped by its box's
-    change; the other points are returned unchanged (bit for bit)."""
+    change; the other points, and those of unchanged boxes, are returned bit for bit."""
     points = abstraction.points.copy()
     for leaf in leaves:
         rows = abstraction.leaf == leaf
-        if not rows.any():
-            continue
+        if not rows.any() or np.array_equal(result.before_boxes[leaf], result.after_boxes[leaf]):
+            continue  # an unchanged box keeps its points exactly
         linear, shift = box_map(result.before_boxes[leaf], result.after_boxes[leaf])
         moved = abstraction.normalized[rows].astype(np.float64) @ linear.T + shift
         points[rows] = moved / abstraction.scale + abstraction.centre

@@ -59,7 +59,7 @@ class EditSettings:
     weights of the three terms (module docstring), and the torch ``seed``."""
 
     steps: int = 100
-    lr: float = 0.05
+    lr: float = 0.01
     latent_weight: float = 0.01
     edit_weight: float = 100.0
     consistency_weight: float = 10.0
