@@ -242,3 +242,11 @@ def test_cli_edits_a_shape_and_reports(model, tmp_path):
     assert bad.output.startswith("Error: shape arms_recon: no part matches 'armrest'")
     listed = CliRunner().invoke(cli, [*args[:3], "--list-parts"])
     assert listed.exit_code == 0 and "chair/chair_arm" in listed.output
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_editing_on_cuda_matches_cpu(grown):
+    model = fixed_tree_model().cuda()
+    on_gpu = edit_shape(model, two_arm_chair(), [GROW], FEW)
+    np.testing.assert_allclose(on_gpu.after_boxes, grown.after_boxes, atol=1e-3)
+    assert edit_report(model, on_gpu)["structure"]["kept"]

@@ -47,14 +47,6 @@ class PartEdit:
     scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
     rotate: tuple[int, float] = (0, 0.0)
 
-    @property
-    def is_identity(self) -> bool:
-        return (
-            all(v == 0.0 for v in self.translate)
-            and all(v == 1.0 for v in self.scale)
-            and self.rotate[1] == 0.0
-        )
-
     def describe(self) -> dict:
         """JSON-ready description (for the report)."""
         return {

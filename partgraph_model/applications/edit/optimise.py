@@ -56,7 +56,13 @@ from partgraph_model.runs.device import deterministic_algorithms
 @dataclass(frozen=True)
 class EditSettings:
     """Optimisation settings: Adam ``steps`` at learning rate ``lr`` on the code, the
-    weights of the three terms (module docstring), and the torch ``seed``."""
+    weights of the three terms (module docstring), and the torch ``seed``.
+
+    Why these defaults: Adam moves every code coordinate by about ``lr`` a step, so a
+    256-d code moves about 0.16 a step at 0.01 (0.05 overshot on the fixtures model and
+    on random decoders); a box chamfer of 1e-3 (an RMS surface gap of 0.03) then weighs
+    0.1 against the latent term's 0.01 for |z - z*| = 3.
+    """
 
     steps: int = 100
     lr: float = 0.01
