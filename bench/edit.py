@@ -25,9 +25,11 @@ and prints, with the default settings of :class:`EditSettings`:
   else) against the optimised edit, as the ratio of their means over all edits, and
   of their excess over the reconstruction's own residuals (target >= 5x).
 
-    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 10] [--work DIR]
+    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 8] [--work DIR]
 
-About 5 minutes on 2 CPU cores (most of it training).
+About 10 minutes on a shared 2-core machine: 1 to build, 7 to train, 3 to edit
+(``--work DIR`` keeps the trained run for the next time; ``--splits train`` edits shapes
+the model was trained on).
 """
 
 from __future__ import annotations
@@ -70,11 +72,11 @@ def build_run(args, tmp: Path) -> tuple[Path, Path]:
     return tmp / "run", root
 
 
-def held_out(root: Path, model):
+def split_shapes(root: Path, model, splits: tuple[str, ...]):
     from partgraph_model.data import load_shapes
 
     shapes = []
-    for split in ("val", "test"):
+    for split in splits:
         shapes += load_shapes(root, "Chair", split, model.semantics, clean=False)
     return shapes
 
@@ -95,7 +97,10 @@ def main() -> None:
     parser.add_argument(
         "--work", default=None, help="build and train in this folder (kept; reused next time)"
     )
-    parser.add_argument("--shapes", type=int, default=10, help="held-out shapes edited")
+    parser.add_argument("--shapes", type=int, default=8, help="shapes edited")
+    parser.add_argument(
+        "--splits", default="val,test", help="splits edited (train: shapes the model saw)"
+    )
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--threads", type=int, default=1, help="1 suits a shared CPU (small tensor operations)"
@@ -119,7 +124,8 @@ def main() -> None:
         else:
             run, root = build_run(args, work)
         model = load_run_model(run)
-        shapes = held_out(root, model)[: args.shapes]
+        splits = tuple(args.splits.split(","))
+        shapes = split_shapes(root, model, splits)[: args.shapes]
         recons = reconstruct_shapes(model, shapes)
         rows: dict[str, list[dict]] = {name: [] for name in EDITS}
         times = []
@@ -142,11 +148,14 @@ def main() -> None:
             edit_shape(model, shapes[pick], [PartEdit(**spec)])
             timing.append(time.perf_counter() - began)
 
-    print(f"\n{len(shapes)} held-out shapes; reconstructions of {min(sizes)}-{max(sizes)} parts")
+    print(
+        f"\n{len(shapes)} shapes of {args.splits}; reconstructions of {min(sizes)}-{max(sizes)}"
+        " parts; 'closed': mean of 1 - chamfer after / before, the share of the gap closed"
+    )
     print(f"reached: box chamfer < {REACHED_TOLERANCE:g}; partners follow: end <="
           f" {FOLLOW_FRACTION:g} x start distance to the mapped target")  # fmt: skip
     header = (
-        f"{'edit':<15}{'n':>4}{'reached':>9}{'partners':>10}{'followed':>10}"
+        f"{'edit':<15}{'n':>4}{'reached':>9}{'closed':>8}{'partners':>10}{'followed':>10}"
         f"{'naive L_sc':>12}{'edited L_sc':>13}{'recon L_sc':>12}{'ratio':>8}{'excess x':>10}"
     )
     print(header)
@@ -154,9 +163,10 @@ def main() -> None:
     all_rows = [r for name in EDITS for r in rows[name]]
     for name, group in [*rows.items(), ("all", all_rows)]:
         print(table_row(name, group))
+    median = statistics.median(timing) if timing else float("nan")
     print(
         f"\none edit of {shapes[pick].name} ({sizes[pick]}-part reconstruction), default"
-        f" settings: median {statistics.median(timing):.2f} s of {args.repeats}"
+        f" settings: median {median:.2f} s of {args.repeats}"
         f" (target < 5 s); mean over all edits {mean(times):.2f} s"
     )
 
@@ -169,6 +179,7 @@ def _sc(report: dict, which: str) -> float:
 def table_row(name: str, group: list[dict]) -> str:
     """One line of the table for the reports of one kind of edit."""
     reached = mean(e["reached"] for r in group for e in r["edits"])
+    closed = mean(1 - e["chamfer_after"] / e["chamfer_before"] for r in group for e in r["edits"])
     partners = [e for r in group for e in r["edits"] if e["partners"]]
     followed = mean(all(p["followed"] for p in e["partners"]) for e in partners)
     naive, edited = mean(_sc(r, "naive_edit") for r in group), mean(_sc(r, "edited") for r in group)
@@ -178,7 +189,7 @@ def table_row(name: str, group: list[dict]) -> str:
     ratio = naive / edited if edited > 0 else float("inf")
     excess = excess_naive / excess_edit if excess_edit > 0 else float("inf")
     return (
-        f"{name:<15}{len(group):>4}{reached:>9.0%}{len(partners):>10}{followed:>10.0%}"
+        f"{name:<15}{len(group):>4}{reached:>9.0%}{closed:>8.0%}{len(partners):>10}{followed:>10.0%}"
         f"{naive:>12.2e}{edited:>13.2e}{recon:>12.2e}{ratio:>8.1f}{excess:>10.1f}"
     )
 

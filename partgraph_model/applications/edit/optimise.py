@@ -61,10 +61,12 @@ class EditSettings:
     Why these defaults: Adam moves every code coordinate by about ``lr`` a step, so a
     256-d code moves about 0.16 a step at 0.01 (0.05 overshot on the fixtures model and
     on random decoders); a box chamfer of 1e-3 (an RMS surface gap of 0.03) then weighs
-    0.1 against the latent term's 0.01 for |z - z*| = 3.
+    0.1 against the latent term's 0.01 for |z - z*| = 3. On the fixtures model the
+    objective gains most of its drop in the first 20-30 steps (the best iterate is
+    kept), hence 50.
     """
 
-    steps: int = 100
+    steps: int = 50
     lr: float = 0.01
     latent_weight: float = 0.01
     edit_weight: float = 100.0
