@@ -250,3 +250,35 @@ def test_editing_on_cuda_matches_cpu(grown):
     on_gpu = edit_shape(model, two_arm_chair(), [GROW], FEW)
     np.testing.assert_allclose(on_gpu.after_boxes, grown.after_boxes, atol=1e-3)
     assert edit_report(model, on_gpu)["structure"]["kept"]
+
+
+def test_cli_edits_a_point_cloud_with_an_abstraction_run(abstraction, tmp_path):
+    import trimesh
+
+    from partgraph_model.runs.folder import ABSTRACTION_RUN, save_checkpoint_file
+
+    net, vae = abstraction.encoder, abstraction.vae
+    payload = {
+        "config": abstraction.config.to_json(),
+        "encoder_config": json.dumps(abstraction.config.encoder, sort_keys=True),
+        "encoder": net.state_dict(),
+        "vae_config": vae.config.to_json(),
+        "vae_model": vae.state_dict(),
+    }
+    run = tmp_path / "abs"
+    save_checkpoint_file(run / ABSTRACTION_RUN.best, ABSTRACTION_RUN, payload)
+    cloud = tmp_path / "scan.npy"
+    np.save(cloud, box_cloud(two_arm_chair(), 300, seed=1).points)
+    args = ["edit", str(run), str(cloud), "--part", "1", "--translate", "0,0.1,0",
+            "--steps", "5", "--no-normalize", "--out", str(tmp_path / "out")]  # fmt: skip
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert "of 300 points moved" in result.output
+    edited = trimesh.load(tmp_path / "out" / "scan_edited.ply", process=False)
+    assert len(edited.vertices) == 300
+    assert json.loads((tmp_path / "out" / "scan_edit.json").read_text())["cloud"]["points"] == 300
+
+    save_checkpoint(tmp_path / "vae" / "best.pt", vae)
+    refused = CliRunner().invoke(cli, ["edit", str(tmp_path / "vae"), *args[2:]])
+    assert refused.exit_code == 1
+    assert "needs an abstraction run" in refused.output
