@@ -243,6 +243,13 @@ def test_cli_edits_a_shape_and_reports(model, tmp_path):
     listed = CliRunner().invoke(cli, [*args[:3], "--list-parts"])
     assert listed.exit_code == 0 and "chair/chair_arm" in listed.output
 
+    raw = json.loads(shape_path.read_text())
+    raw["children"][1]["box"][4] = float("nan")
+    shape_path.write_text(json.dumps(raw))
+    nan = CliRunner().invoke(cli, args)
+    assert nan.exit_code == 1
+    assert nan.output.startswith("Error: shape arms: /chair(id 0)/chair_arm(id 2): bad box")
+
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 def test_editing_on_cuda_matches_cpu(grown):

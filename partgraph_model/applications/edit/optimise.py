@@ -139,13 +139,6 @@ def check_box_model(model: StructureNetVAE) -> None:
         raise EditError(f"editing needs a box-geometry run; this run's parts are {kind!r}")
 
 
-def check_finite_shape(shape: Shape) -> None:
-    """EditError naming the first part whose box has NaN or infinite numbers."""
-    for part in shape.parts():
-        if part.box is not None and not np.all(np.isfinite(part.box.to_quat10())):
-            raise EditError(f"{part_where(shape, part)}: the box has NaN or infinite values")
-
-
 def resolve_edits(shape: Shape, edits: Sequence[PartEdit]) -> list[EditTarget]:
     """The target of every edit on ``shape``; EditError for an unknown selector, a part
     edited twice, or a bad edit (each naming the part)."""
@@ -311,8 +304,7 @@ def edit_shape(
 ) -> EditResult:
     """Reconstruct ``shape`` (its mean code z*) and edit the reconstruction by
     ``edits``; selectors name parts of the reconstruction (module docstring)."""
-    check_box_model(model)
-    check_finite_shape(shape)
+    check_box_model(model)  # NaN boxes are refused when the shape is read (Box)
     (before,) = reconstruct_shapes(model, [shape], name_suffix="_recon")
     with torch.no_grad():
         mu, _ = model.encode([shape])

@@ -128,6 +128,12 @@ def partner_report(
     return out
 
 
+def decodable(box: np.ndarray) -> bool:
+    """Whether the decoder can output box (10,) at all: its box head gives centres in
+    (-1, 1) and sizes in (0, 2) (:class:`~partgraph_model.network.decoder.BoxDecoder`)."""
+    return bool(np.all(np.abs(box[0:3]) < 1) and np.all((box[3:6] > 0) & (box[3:6] < 2)))
+
+
 def target_report(result: EditResult, target: EditTarget, model: StructureNetVAE) -> dict:
     goal = target.target.to_quat10()
     before, after = result.before_boxes[target.node], result.after_boxes[target.node]
@@ -145,6 +151,7 @@ def target_report(result: EditResult, target: EditTarget, model: StructureNetVAE
         "center_error": np.abs(after[0:3] - goal[0:3]).tolist(),
         "size_error": np.abs(after[3:6] - goal[3:6]).tolist(),
         "rotation_error_degrees": rotation_error_degrees(after, goal),
+        "target_in_decoder_range": decodable(goal),
         "partners": partner_report(result, target, model),
     }
 
