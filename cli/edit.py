@@ -83,6 +83,9 @@ def group_edits(tokens: list[tuple[str, str]]):
 @click.option("--consistency-weight", default=_DEFAULTS.consistency_weight, show_default=True,
               help="Weight of the symmetry and adjacency consistency terms.")  # fmt: skip
 @click.option("--seed", default=_DEFAULTS.seed, show_default=True)
+@click.option("--allow-structure-change", is_flag=True,
+              help="Take the best code even if its hierarchy differs from the reconstruction's"
+                   " (default: the best that keeps the tree, labels and edges).")  # fmt: skip
 @click.option("--move", type=click.Choice(["edited", "all"]), default="edited", show_default=True,
               help="Point clouds: move only the edited parts' and their partners' segments,"
                    " or every segment by its box's change.")  # fmt: skip
@@ -96,8 +99,8 @@ def group_edits(tokens: list[tuple[str, str]]):
 )  # fmt: skip
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:1...")
 def edit_command(run, input_path, parts, translate, scale, rotate, out, steps, lr,
-                 latent_weight, edit_weight, consistency_weight, seed, move, no_normalize,
-                 list_parts, mesh_format, device) -> None:  # fmt: skip
+                 latent_weight, edit_weight, consistency_weight, seed, allow_structure_change,
+                 move, no_normalize, list_parts, mesh_format, device) -> None:  # fmt: skip
     """Edit parts of the shape SHAPE.json (or point cloud) INPUT with the trained RUN,
     keeping its structure: writes the edited hierarchy, box meshes, a before / target /
     after PNG and a JSON report."""
@@ -117,7 +120,9 @@ def edit_command(run, input_path, parts, translate, scale, rotate, out, steps, l
     edits = group_edits(click.get_current_context().meta["edit_tokens"])
     if not edits:
         raise click.UsageError("give at least one --part SELECTOR with its edits")
-    settings = EditSettings(steps, lr, latent_weight, edit_weight, consistency_weight, seed)
+    settings = EditSettings(
+        steps, lr, latent_weight, edit_weight, consistency_weight, seed, not allow_structure_change
+    )
     if editor.cloud:
         edited = editor.edit_cloud(input_path, edits, settings, not no_normalize, move)
         result = edited.edit

@@ -21,6 +21,11 @@ relations, but it is not asked to repair the model's imperfect reconstruction (w
 would move parts nobody edited). So a zero edit has a zero objective with zero gradient
 at z*, and returns the reconstruction exactly.
 
+The result is the iterate with the lowest objective (Adam may overshoot) among those
+whose decoded hierarchy keeps the reconstruction's structure (tree, labels, edges), so
+the edited box is the same node of the same tree; ``keep_structure=False`` takes the
+best iterate whatever it decodes to.
+
 Deterministic: z starts at z* and Adam draws nothing; ``seed`` seeds torch anyway, and
 the run is made with torch's deterministic kernels.
 """
@@ -43,6 +48,7 @@ from partgraph_model.applications.edit.edits import (
     part_where,
     select_part,
 )
+from partgraph_model.applications.edit.structure import structure_change
 from partgraph_model.applications.edit.tree import TreeLayout, decode_layout, trace_layout
 from partgraph_model.applications.sample import reconstruct_shapes
 from partgraph_model.data import Relations, collate
@@ -56,7 +62,9 @@ from partgraph_model.runs.device import deterministic_algorithms
 @dataclass(frozen=True)
 class EditSettings:
     """Optimisation settings: Adam ``steps`` at learning rate ``lr`` on the code, the
-    weights of the three terms (module docstring), and the torch ``seed``.
+    weights of the three terms (module docstring), and the torch ``seed``;
+    ``keep_structure``: the result is the best iterate whose decoded hierarchy has the
+    reconstruction's tree, labels and edges (else the best iterate, whatever it decodes).
 
     Why these defaults: Adam moves every code coordinate by about ``lr`` a step, so a
     256-d code moves about 0.16 a step at 0.01 (0.05 overshot on the fixtures model and
@@ -72,6 +80,7 @@ class EditSettings:
     edit_weight: float = 100.0
     consistency_weight: float = 10.0
     seed: int = 0
+    keep_structure: bool = True
 
     def check(self) -> None:
         if self.steps < 0:
@@ -111,7 +120,8 @@ class EditResult:
     boxes replaced by their targets (the baseline); ``z_star`` / ``z`` (Z,) the codes;
     ``before_boxes`` / ``after_boxes`` (N, 10) the reconstruction's nodes decoded from
     z* and z along its slot paths; ``objective`` the total per step (steps + 1 values,
-    the first at z*); ``z`` is the iterate with the lowest of them; ``terms`` its
+    the first at z*); ``z`` is the iterate with the lowest of them (that keeps the
+    structure, see :class:`EditSettings`), ``best`` its objective, ``terms`` its
     unweighted terms.
     """
 
@@ -223,6 +233,30 @@ def _unfreeze(model: StructureNetVAE, flags: dict[str, bool]) -> None:
         p.requires_grad_(flags[name])
 
 
+@torch.no_grad()
+def _best_iterate(
+    model: StructureNetVAE,
+    history: list[float],
+    iterates: list[Tensor],
+    before: Shape,
+    settings: EditSettings,
+    name: str,
+) -> tuple[float, Tensor, Shape]:
+    """The iterate with the lowest objective (Adam may overshoot) whose decoded shape
+    keeps ``before``'s structure (any, without ``settings.keep_structure``): its
+    objective, code (1, Z) and decoded shape. z* itself decodes to ``before``, so one
+    always qualifies; EditError when the objective is not finite there."""
+    if not np.isfinite(history[0]):
+        raise EditError(f"shape {name}: the objective is not finite ({history[0]}) at the start")
+    for k in sorted(range(len(history)), key=lambda k: (history[k], k)):
+        if not np.isfinite(history[k]):
+            continue
+        (after,) = model.decode(iterates[k], [f"{name}_edited"])
+        if not settings.keep_structure or structure_change(before, after)["kept"] or k == 0:
+            return history[k], iterates[k], after
+    raise AssertionError("unreachable: the first iterate always qualifies")
+
+
 def edit_code(
     model: StructureNetVAE,
     z_star: Tensor,
@@ -256,27 +290,23 @@ def edit_code(
             args = (z_star, layout, relations, nodes, goal, baseline, settings)
             z = z_star.clone().requires_grad_(True)
             optimiser = torch.optim.Adam([z], lr=settings.lr)
-            history, best, best_z = [], float("inf"), z_star
+            history, iterates = [], []
             for _ in range(settings.steps + 1):
                 total, _ = _objective(model, z, *args)
                 history.append(total.item())
-                if history[-1] < best:  # keep the best iterate: Adam may overshoot
-                    best, best_z = history[-1], z.detach().clone()
+                iterates.append(z.detach().clone())
                 if len(history) > settings.steps:
                     break
                 optimiser.zero_grad()
                 total.backward()
                 optimiser.step()
-            z = best_z
+            best, z, after = _best_iterate(model, history, iterates, before, settings, name)
             with torch.no_grad():
                 _, terms = _objective(model, z, *args)
                 before_boxes = start.cpu().double().numpy()
                 after_boxes = decode_layout(model, z, layout).cpu().double().numpy()
-                (after,) = model.decode(z.detach(), [f"{name}_edited"])
     finally:
         _unfreeze(model, flags)
-    if not np.isfinite(best):
-        raise EditError(f"shape {name}: the objective is not finite ({history[0]}) at the start")
     return EditResult(
         name=name,
         before=before,
