@@ -291,15 +291,14 @@ def edit_code(
             z = z_star.clone().requires_grad_(True)
             optimiser = torch.optim.Adam([z], lr=settings.lr)
             history, iterates = [], []
-            for _ in range(settings.steps + 1):
+            for step in range(settings.steps + 1):  # the last pass only scores
                 total, _ = _objective(model, z, *args)
                 history.append(total.item())
                 iterates.append(z.detach().clone())
-                if len(history) > settings.steps:
-                    break
-                optimiser.zero_grad()
-                total.backward()
-                optimiser.step()
+                if step < settings.steps:
+                    optimiser.zero_grad()
+                    total.backward()
+                    optimiser.step()
             best, z, after = _best_iterate(model, history, iterates, before, settings, name)
             with torch.no_grad():
                 _, terms = _objective(model, z, *args)
