@@ -125,7 +125,7 @@ def test_decoding_along_the_layout_gives_the_decoded_boxes(model):
     z = torch.randn(1, model.config.latent, generator=torch.Generator().manual_seed(3))
     (shape,) = model.decode(z)
     with torch.no_grad():
-        boxes = decode_layout(model, z, trace_layout(model, z, shape))
+        boxes, _ = decode_layout(model, z, trace_layout(model, z, shape))
     expected = np.stack([p.box.to_quat10() for p in shape.parts()])
     np.testing.assert_allclose(boxes.numpy(), expected, atol=1e-5)
 

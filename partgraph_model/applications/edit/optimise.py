@@ -22,9 +22,11 @@ would move parts nobody edited). So a zero edit has a zero objective with zero g
 at z*, and returns the reconstruction exactly.
 
 The result is the iterate with the lowest objective (Adam may overshoot) among those
-whose decoded hierarchy keeps the reconstruction's structure (tree, labels, edges), so
-the edited box is the same node of the same tree; ``keep_structure=False`` takes the
-best iterate whatever it decodes to.
+whose decoded hierarchy keeps the reconstruction's structure (tree, labels, edges:
+the decoder's discrete choices along the slot paths are those at z*, the signature of
+:func:`.tree.decode_layout`, checked at no extra cost every step), so the edited box
+is the same node of the same tree; ``keep_structure=False`` takes the best iterate
+whatever it decodes to.
 
 Deterministic: z starts at z* and Adam draws nothing; ``seed`` seeds torch anyway, and
 the run is made with torch's deterministic kernels.
@@ -48,8 +50,13 @@ from partgraph_model.applications.edit.edits import (
     part_where,
     select_part,
 )
-from partgraph_model.applications.edit.structure import structure_change
-from partgraph_model.applications.edit.tree import TreeLayout, decode_layout, trace_layout
+from partgraph_model.applications.edit.tree import (
+    Signature,
+    TreeLayout,
+    decode_layout,
+    same_signature,
+    trace_layout,
+)
 from partgraph_model.applications.sample import reconstruct_shapes
 from partgraph_model.data import Relations, collate
 from partgraph_model.network.losses import adjacency_loss, symmetry_loss
@@ -203,10 +210,10 @@ def _objective(
     targets: Tensor,
     baseline: dict[str, Tensor],
     settings: EditSettings,
-) -> tuple[Tensor, dict[str, Tensor]]:
-    """The objective at z (module docstring) and its unweighted terms (``sym`` and
-    ``adj`` as they are, not less their ``baseline`` values at z*)."""
-    boxes = decode_layout(model, z, layout)
+) -> tuple[Tensor, dict[str, Tensor], Signature]:
+    """The objective at z (module docstring), its unweighted terms (``sym`` and ``adj``
+    as they are, not less their ``baseline`` values at z*) and the decoder's signature."""
+    boxes, signature = decode_layout(model, z, layout)
     terms = {
         "latent": ((z - z_star) ** 2).sum(),
         "edit": box_distance(boxes[nodes], targets, model.cube).sum(),
@@ -218,7 +225,7 @@ def _objective(
         + settings.edit_weight * terms["edit"]
         + settings.consistency_weight * rise
     )
-    return total, terms
+    return total, terms, signature
 
 
 def _freeze(model: StructureNetVAE) -> dict[str, bool]:
@@ -233,28 +240,15 @@ def _unfreeze(model: StructureNetVAE, flags: dict[str, bool]) -> None:
         p.requires_grad_(flags[name])
 
 
-@torch.no_grad()
-def _best_iterate(
-    model: StructureNetVAE,
-    history: list[float],
-    iterates: list[Tensor],
-    before: Shape,
-    settings: EditSettings,
-    name: str,
-) -> tuple[float, Tensor, Shape]:
-    """The iterate with the lowest objective (Adam may overshoot) whose decoded shape
-    keeps ``before``'s structure (any, without ``settings.keep_structure``): its
-    objective, code (1, Z) and decoded shape. z* itself decodes to ``before``, so one
-    always qualifies; EditError when the objective is not finite there."""
+def _best_iterate(history: list[float], kept: list[bool], name: str) -> int:
+    """The step with the lowest finite objective among those marked ``kept`` (z*, the
+    first, always is); EditError when the objective is not finite at z*."""
     if not np.isfinite(history[0]):
         raise EditError(f"shape {name}: the objective is not finite ({history[0]}) at the start")
-    for k in sorted(range(len(history)), key=lambda k: (history[k], k)):
-        if not np.isfinite(history[k]):
-            continue
-        (after,) = model.decode(iterates[k], [f"{name}_edited"])
-        if not settings.keep_structure or structure_change(before, after)["kept"] or k == 0:
-            return history[k], iterates[k], after
-    raise AssertionError("unreachable: the first iterate always qualifies")
+    return min(
+        (k for k in range(len(history)) if kept[k] and np.isfinite(history[k])),
+        key=lambda k: (history[k], k),
+    )
 
 
 def edit_code(
@@ -285,25 +279,28 @@ def edit_code(
     try:
         with deterministic_algorithms():
             with torch.no_grad():
-                start = decode_layout(model, z_star, layout)
+                start, signature = decode_layout(model, z_star, layout)
                 baseline = consistency_terms(model, start, relations)
             args = (z_star, layout, relations, nodes, goal, baseline, settings)
             z = z_star.clone().requires_grad_(True)
             optimiser = torch.optim.Adam([z], lr=settings.lr)
-            history, iterates = [], []
+            history, iterates, kept = [], [], []
             for step in range(settings.steps + 1):  # the last pass only scores
-                total, _ = _objective(model, z, *args)
+                total, _, choices = _objective(model, z, *args)
                 history.append(total.item())
                 iterates.append(z.detach().clone())
+                kept.append(not settings.keep_structure or same_signature(choices, signature))
                 if step < settings.steps:
                     optimiser.zero_grad()
                     total.backward()
                     optimiser.step()
-            best, z, after = _best_iterate(model, history, iterates, before, settings, name)
+            best = _best_iterate(history, kept, name)
+            z = iterates[best]
             with torch.no_grad():
-                _, terms = _objective(model, z, *args)
+                _, terms, _ = _objective(model, z, *args)
                 before_boxes = start.cpu().double().numpy()
-                after_boxes = decode_layout(model, z, layout).cpu().double().numpy()
+                after_boxes = decode_layout(model, z, layout)[0].cpu().double().numpy()
+                (after,) = model.decode(z, [f"{name}_edited"])
     finally:
         _unfreeze(model, flags)
     return EditResult(
@@ -320,7 +317,7 @@ def edit_code(
         relations=relations,
         settings=settings,
         objective=history,
-        best=best,
+        best=history[best],
         terms={k: float(v) for k, v in terms.items()},
     )
 

@@ -32,11 +32,13 @@ class LayoutLevel:
     """The children at one depth: ``parent_pos`` (G,) each parent's position in the
     previous level's children (0 for the root at the first level), ``child_index``
     (M,) ``graph * max_children + slot`` into the level's decoded slots, ``child_node``
-    (M,) preorder node ids."""
+    (M,) preorder node ids, ``valid`` (G, L) bool the labels a child of each parent may
+    have."""
 
     parent_pos: Tensor
     child_index: Tensor
     child_node: Tensor
+    valid: Tensor
 
 
 @dataclass(frozen=True)
@@ -84,22 +86,54 @@ def trace_layout(model: StructureNetVAE, z: Tensor, shape: Shape) -> TreeLayout:
                 slots[child.id] = slot
                 index.append(g * n + int(slot))
                 nodes.append(child.id)
+        labels = _long([model.semantics.index(p.full_label) for p in parents], device)
         levels.append(
-            LayoutLevel(_long(parent_pos, device), _long(index, device), _long(nodes, device))
+            LayoutLevel(
+                _long(parent_pos, device),
+                _long(index, device),
+                _long(nodes, device),
+                model.valid_child[labels],
+            )
         )
         feats = graphs.feats.reshape(-1, graphs.feats.shape[-1])[_long(index, device)]
         parent_pos = [pos for pos, node in enumerate(nodes) if parts[node].children]
     return TreeLayout(levels, slots)
 
 
-def decode_layout(model: StructureNetVAE, z: Tensor, layout: TreeLayout) -> Tensor:
+Signature = list[Tensor]
+"""The decoder's discrete outputs along a layout (see :func:`decode_layout`)."""
+
+
+def decode_layout(
+    model: StructureNetVAE, z: Tensor, layout: TreeLayout
+) -> tuple[Tensor, Signature]:
     """Boxes (N, 10) of every node of ``layout`` (preorder) decoded from one code ``z``
-    (1, Z), differentiable in ``z`` (and in the model's weights)."""
+    (1, Z), differentiable in ``z`` (and in the model's weights), and the *signature* of
+    the decoder's discrete choices along the layout: leaf or not for every node, and
+    for every child graph which slots exist, their labels and which relation edges
+    exist. Two codes with equal signatures decode (:meth:`StructureNetVAE.decode`) to
+    the same tree, labels and edges, since the decoder branches on nothing else."""
     feats = model.latent_decoder(z)
     boxes, nodes = [model.geometry_decoder(feats)], [feats.new_zeros(1, dtype=torch.long)]
+    signature = [model.leaf_classifier(feats) > 0]
     for level in layout.levels:
         graphs = model.child_decoder(feats[level.parent_pos])
         feats = graphs.feats.reshape(-1, graphs.feats.shape[-1])[level.child_index]
         boxes.append(model.geometry_decoder(feats))
         nodes.append(level.child_node)
-    return torch.cat(boxes)[torch.argsort(torch.cat(nodes))]
+        signature += _choices(model, graphs, level, feats)
+    return torch.cat(boxes)[torch.argsort(torch.cat(nodes))], signature
+
+
+@torch.no_grad()
+def _choices(model: StructureNetVAE, graphs, level: LayoutLevel, feats: Tensor) -> Signature:
+    """The discrete outputs of one level's child graphs, as the decoder takes them."""
+    exists = graphs.exists_logits > 0
+    label = graphs.label_logits.masked_fill(~level.valid[:, None, :], float("-inf")).argmax(-1)
+    pair = exists[:, :, None] & exists[:, None, :]
+    edges = ((graphs.edge_logits + graphs.edge_logits.transpose(1, 2)) > 0) & pair[..., None]
+    return [exists, label.masked_fill(~exists, -1), edges, model.leaf_classifier(feats) > 0]
+
+
+def same_signature(a: Signature, b: Signature) -> bool:
+    return len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
