@@ -27,7 +27,7 @@ and prints, with the default settings of :class:`EditSettings`:
 
     .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 8] [--work DIR]
 
-About 10 minutes on a shared 2-core machine: 1 to build, 7 to train, 3 to edit
+About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 3-4 to edit
 (``--work DIR`` keeps the trained run for the next time; ``--splits train`` edits shapes
 the model was trained on).
 """
