@@ -100,6 +100,12 @@ COMMANDS: dict[str, LazyCommand] = {
         "(chamfer, E_P/E_H/E_R, segmentation accuracy of point inputs); prints a table and "
         "writes metrics.json.",
     ),
+    "edit": LazyCommand(
+        "cli.edit:edit_command",
+        "Edit parts of the shape SHAPE.json (or point cloud) INPUT with the trained RUN, "
+        "keeping its structure: writes the edited hierarchy, box meshes, a before / target / "
+        "after PNG and a JSON report.",
+    ),
 }
 
 
