@@ -18,7 +18,10 @@ beats retrieval on chamfer and segmentation accuracy, and partial-view inputs st
    full beats retrieval on chamfer (lower) AND on segmentation accuracy (higher, at
    every label depth), and partial chamfer <= 1.5 x full chamfer.
 
-Every stage prints its wall time. Retrieval and the upper bound are measured in the same
+Every stage prints its wall time. With ``--out`` the stages resume: a second run into
+the same folder reuses the built dataset and continues the auto-encoder and the encoder
+to larger ``--vae-epochs`` / ``--epochs`` (an encoder trained against an auto-encoder
+that has since trained further is discarded and trained again). Retrieval and the upper bound are measured in the same
 run on the same test inputs (``partgraph_model.applications.evaluate_abstraction``).
 
     .venv/bin/python bench/abstraction_quality.py [--count 160] [--vae-epochs 80]
@@ -30,6 +33,7 @@ About 25 minutes on 2 CPU cores with the defaults.
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -90,11 +94,14 @@ def run(args: argparse.Namespace, out: Path) -> None:
         format_table,
     )
     from partgraph_model.network.model import ModelConfig
-    from partgraph_model.runs.train import TrainConfig, train
+    from partgraph_model.runs.folder import ABSTRACTION_RUN, VAE_RUN
+    from partgraph_model.runs.train import TrainConfig, read_epoch_metrics, train
     from partgraph_model.runs.train_abstraction import AbstractionConfig, train_abstraction
 
     began = time.perf_counter()
     dataset = args.dataset
+    if dataset is None and (out / "dataset" / "stats.json").is_file():
+        dataset = out / "dataset"  # built by an earlier run into this --out
     if dataset is None:
         dataset = out / "dataset"
         generate(out / "fixtures", args.count, args.seed, categories=["Chair"])
@@ -118,9 +125,13 @@ def run(args: argparse.Namespace, out: Path) -> None:
         epochs=args.vae_epochs, batch_size=args.vae_batch, model=model, seed=args.seed,
         device=args.device,
     )  # fmt: skip
-    trained = train(vae, progress=False, log=lambda _: None)
+    resume_vae = (out / "vae" / VAE_RUN.last).is_file()
+    epochs_before = len(read_epoch_metrics(out / "vae" / VAE_RUN.metrics)) if resume_vae else 0
+    trained = train(vae, resume=resume_vae, progress=False, log=lambda _: None)
+    done = "resumed to" if resume_vae else "trained for"
     began = stage(
-        f"box auto-encoder: {args.vae_epochs} epochs, best val loss {trained['best_val']:.4f}",
+        f"box auto-encoder {done} {args.vae_epochs} epochs,"
+        f" best val loss {trained['best_val']:.4f}",
         began,
     )
 
@@ -128,7 +139,12 @@ def run(args: argparse.Namespace, out: Path) -> None:
         run=str(out / "vae"), out=str(out / "abs"), points=args.points, epochs=args.epochs,
         batch_size=args.batch_size, lr_step=args.lr_step, seed=args.seed, device=args.device,
     )  # fmt: skip
-    rows = train_abstraction(cfg, log=lambda line: print(line, flush=True))
+    resume_abs = (out / "abs" / ABSTRACTION_RUN.last).is_file()
+    if resume_abs and len(trained["rows"]) > epochs_before:
+        # the auto-encoder just trained further: the old encoder's targets are stale
+        shutil.rmtree(out / "abs")
+        resume_abs = False
+    rows = train_abstraction(cfg, resume_abs, log=lambda line: print(line, flush=True))
     best = min(r["val_loss"] for r in rows)
     began = stage(f"point encoder: {args.epochs} epochs, best val loss {best:.4f}", began)
 
