@@ -21,11 +21,12 @@ beats retrieval on chamfer and segmentation accuracy, and partial-view inputs st
 Every stage prints its wall time. With ``--out`` the stages resume: a second run into
 the same folder reuses the built dataset and continues the auto-encoder and the encoder
 to larger ``--vae-epochs`` / ``--epochs`` (an encoder trained against an auto-encoder
-that has since trained further is discarded and trained again). Retrieval and the upper bound are measured in the same
-run on the same test inputs (``partgraph_model.applications.evaluate_abstraction``).
+that has since trained further is discarded and trained again). Retrieval and the
+upper bound are measured in the same run on the same test inputs
+(``partgraph_model.applications.evaluate_abstraction``).
 
-    .venv/bin/python bench/abstraction_quality.py [--count 160] [--vae-epochs 80]
-        [--epochs 25] [--points 2048] [--out DIR]
+    .venv/bin/python bench/abstraction_quality.py [--count 160] [--vae-epochs 140]
+        [--epochs 20] [--points 2048] [--out DIR]
 
 About 25 minutes on 2 CPU cores with the defaults.
 """
@@ -47,14 +48,16 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=160, help="procedural Chair shapes")
     parser.add_argument("--seed", type=int, default=0, help="fixtures, build and training seed")
     parser.add_argument("--node-points", type=int, default=1000, help="npz samples a node")
-    parser.add_argument("--vae-epochs", type=int, default=80)
+    parser.add_argument("--vae-epochs", type=int, default=140)
     parser.add_argument("--vae-batch", type=int, default=16)
     parser.add_argument("--feature", type=int, default=256, help="box AE feature/latent size")
-    parser.add_argument("--epochs", type=int, default=25, help="point-encoder epochs")
+    parser.add_argument("--epochs", type=int, default=20, help="point-encoder epochs")
     parser.add_argument("--batch-size", type=int, default=16, help="point-encoder batch")
-    parser.add_argument("--lr-step", type=int, default=10, help="point-encoder lr halving")
+    parser.add_argument("--lr-step", type=int, default=8, help="point-encoder lr halving")
     parser.add_argument("--points", type=int, default=2048, help="points an input cloud")
-    parser.add_argument("--threads", type=int, default=2)
+    # 1: on a 2-core machine shared with other jobs, 2 torch threads made epochs up to
+    # 10x slower (threads waiting on each other); 1 thread ran steadily
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--workers", type=int, default=2, help="build-dataset processes")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=None, help="keep everything here")
