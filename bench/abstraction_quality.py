@@ -28,7 +28,8 @@ upper bound are measured in the same run on the same test inputs
     .venv/bin/python bench/abstraction_quality.py [--count 160] [--vae-epochs 140]
         [--epochs 20] [--points 2048] [--out DIR]
 
-About 25 minutes on 2 CPU cores with the defaults.
+About 20-25 minutes on 2 shared CPU cores with the defaults (stages measured in one
+resumed run: fixtures 67 s, build 81 s, AE ~6 s an epoch, encoder 193 s, eval 144 s).
 """
 
 from __future__ import annotations
