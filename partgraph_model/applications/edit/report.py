@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from partgraph.export import render_preview
-from partgraph.geometry.rotation import proper_signed_permutations
+from partgraph.geometry.rotation import proper_signed_permutations, right_handed
 from partgraph.hierarchy import EDGE_TYPES, Box, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph_model.applications.edit.optimise import (
@@ -78,9 +78,7 @@ def transform_box(box: np.ndarray, rotation: np.ndarray, translation: np.ndarray
     """Box (10,) mapped by p' = R p + t (R may be a reflection: then one axis flips so
     the frame stays right-handed) -> (10,)."""
     b = Box.from_quat10(box)
-    frame = rotation @ b.rotation
-    if np.linalg.det(frame) < 0:
-        frame[:, 2] *= -1
+    frame = right_handed(rotation @ b.rotation)
     return Box(rotation @ b.center + translation, b.size, frame).to_quat10()
 
 
