@@ -212,3 +212,22 @@ def test_refinement_recovers_from_a_rough_start(kind):
     matrix, translation = refine(kind, a, b, start_m, start_t, FitSettings(icp_iterations=20))
     assert fitting_error(a, b, matrix, translation) < 0.1 * threshold
     assert np.allclose(matrix, truth[0], atol=1e-3)
+
+
+def test_copies_side_by_side_take_the_half_turn_without_a_search(monkeypatch):
+    """Two-fold symmetric copies (legs, slats) are related by a half-turn about an
+    axis through their midpoint: found directly, and it maps one onto the other."""
+    import partgraph.relations.symmetry as symmetry
+
+    leg = _mesh(_box([0.05, 0.4, 0.08], [0.0, 0.0, 0.0]))
+    other = _moved(leg, np.eye(3), np.array([0.6, 0.0, 0.3]))
+    a, b = prepare_part(leg), prepare_part(other)
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("the frame search ran")
+
+    monkeypatch.setattr(symmetry, "_candidates_for", no_search)
+    fit = fit_symmetry("ROT_SYM", a, b, threshold=0.01)
+    assert fit is not None and fit.error < 1e-6
+    assert fit.params[6] == pytest.approx(np.pi)
+    assert _maps_onto("ROT_SYM", fit.params, leg, other)

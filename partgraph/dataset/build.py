@@ -12,7 +12,6 @@ shape is complete, and a run killed at any moment leaves no half-written file.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import resource
 import time
@@ -23,11 +22,12 @@ from typing import Any
 import numpy as np
 
 from partgraph.dataset.config import RECORDS_DIR, ShapeTask
+from partgraph.geometry.congruence import CopyIndex
 from partgraph.geometry.hull import hull_points
 from partgraph.geometry.mesh import clean_subtree_meshes
-from partgraph.geometry.obb import fit_obb
+from partgraph.geometry.obb import box_in_frame, fit_obb
 from partgraph.geometry.sampling import sample_shape
-from partgraph.hierarchy import Box, Part, PartMesh, Shape
+from partgraph.hierarchy import Part, PartMesh, Shape
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
 from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
@@ -80,27 +80,33 @@ def box_stage(shape: Shape) -> dict[int, np.ndarray]:
 
     A box depends on the subtree's convex hull only, so a parent is fitted on the
     hull points of its own mesh and its children's hulls (children first), never
-    on every vertex below it. Returns those hulls, part id -> (H, 3) hull vertices,
-    for the relation stage (a part's bounding sphere and hull measures)."""
-    # A parent whose only child holds all its geometry (PartNet's chains such as
-    # chair_back/back_surface/back_single_surface) has the very same hull: fit it once.
-    fitted: dict[bytes, Box] = {}
+    on every vertex below it. A hull that is a moved copy of one already fitted
+    (:mod:`partgraph.geometry.congruence`) takes that box's frame, moved. Returns
+    the hulls, part id -> (H, 3) hull vertices, for the relation stage (a part's
+    bounding sphere and hull measures)."""
     hulls: dict[int, np.ndarray] = {}
+    fitted = CopyIndex()
     for part in reversed(shape.parts()):  # preorder reversed: children before parents
         own = [part.mesh.vertices] if part.mesh is not None else []
         pieces = own + [hulls[c.id] for c in part.children]
         if len(pieces) == 1 and not own:
-            hull = pieces[0]  # a chain link: its only child's hull, as it is
-        else:
-            hull = hull_points(np.concatenate(pieces or [np.zeros((0, 3))]))
+            # A chain link (PartNet's chair_back/back_surface/back_single_surface):
+            # its only child's hull and box, as they are.
+            hulls[part.id] = pieces[0]
+            part.box = part.children[0].box
+            continue
+        hull = hull_points(np.concatenate(pieces or [np.zeros((0, 3))]))
         hulls[part.id] = hull
-        key = hashlib.sha1(hull.tobytes()).digest() + str(hull.shape).encode()
-        if key not in fitted:
-            try:
-                fitted[key] = fit_obb(hull)
-            except ValueError as exc:
-                raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
-        part.box = fitted[key]
+        try:
+            copy = fitted.find(hull)
+            if copy is None:
+                part.box = fit_obb(hull)
+                fitted.add(hull, part.box)
+            else:
+                matrix, box = copy
+                part.box = box_in_frame(hull, matrix @ box.rotation)
+        except ValueError as exc:
+            raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc
     return hulls
 
 

@@ -25,8 +25,9 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 2
-"""Version of what the build writes; 2: relations without the area pre-filter."""
+BUILD_FORMAT = 3
+"""Version of what the build writes; 2: relations without the area pre-filter; 3: copies
+share their original's box frame, rotations tried first as half-turns."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

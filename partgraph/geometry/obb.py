@@ -113,6 +113,15 @@ def fit_obb(vertices: np.ndarray) -> Box:
     return _canonical_box(origin, rotation, x[hull.vertices])
 
 
+def box_in_frame(vertices: np.ndarray, rotation: np.ndarray) -> Box:
+    """The tight box of ``vertices`` (N, 3) with its axes along the columns of
+    ``rotation`` (3, 3), in canonical form (e.g. a copy's box from the original's
+    frame, :mod:`partgraph.geometry.congruence`). Raises ValueError like :func:`fit_obb`."""
+    pts = _validated(vertices)
+    origin = pts.mean(axis=0)
+    return _canonical_box(origin, np.asarray(rotation, dtype=np.float64), pts - origin)
+
+
 def pca_obb(vertices: np.ndarray) -> Box:
     """Box aligned with the principal axes of the vertices (N, 3), tight along them
     (StructureNet's PCA box without its centre bug). Same canonical frame and

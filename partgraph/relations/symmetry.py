@@ -461,17 +461,50 @@ def fit_symmetry(
     return best
 
 
+def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Half-turns taking a's centroid onto b's: about axes through the centroids'
+    midpoint, perpendicular to their offset, along a's frame axes (made
+    perpendicular to the offset). Two copies side by side (legs, slats) are
+    related by one of these whenever the part has a two-fold symmetry itself."""
+    offset = b.centroid - a.centroid
+    length = np.linalg.norm(offset)
+    if length <= 1e-9 * max(a.radius, b.radius):
+        return []
+    along = offset / length
+    mid = (a.centroid + b.centroid) / 2.0
+    axes = np.concatenate([frame.T for frame, _ in a.frames])  # (6, 3)
+    axes = axes - np.outer(axes @ along, along)
+    norm = np.linalg.norm(axes, axis=1)
+    axes = axes[norm > 0.1] / norm[norm > 0.1, None]
+    out = []
+    for u in axes:
+        matrix = 2.0 * np.outer(u, u) - np.eye(3)
+        out.append((matrix, mid - matrix @ mid))
+    return _distinct(out, max(a.radius, b.radius))
+
+
 def _direct_fit(
     kind: str, a: PartGeometry, b: PartGeometry, threshold: float, settings: FitSettings
 ) -> SymmetryFit | None:
     """The fit of an exact pair without any search (most same-label siblings are
-    exact copies): the direct candidate when its error is well below the threshold
-    (as the search would stop at it), else None."""
-    direct = direct_candidate(kind, a, b)
-    if direct is None:
-        return None
-    matrix, translation = direct
+    exact copies): the direct candidate (for rotations, the best-scoring half-turn
+    of :func:`half_turn_candidates`) when its error is well below the threshold (as
+    the search would stop at it), else None."""
     limit = 0.25 * threshold
+    if kind == "ROT_SYM":
+        turns = half_turn_candidates(a, b)
+        if not turns:
+            return None
+        scores = quick_scores(a, b, turns, settings.score_points)
+        best = int(np.argmin(scores))  # first on a tie
+        if scores[best] > 0.05 * threshold:
+            return None
+        matrix, translation = turns[best]
+    else:
+        direct = direct_candidate(kind, a, b)
+        if direct is None:
+            return None
+        matrix, translation = direct
     error = fitting_error(
         a, b, matrix, translation, settings.error_points, settings.quantile, limit
     )

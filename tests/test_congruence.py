@@ -1,0 +1,84 @@
+"""Copies among point sets and the box stage's use of them: a moved copy (translated,
+mirrored, turned about a world axis) is recognised whatever its vertex order, a
+near-copy is not, and the box stage fits each distinct hull once, giving copies the
+original's box moved."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import partgraph.dataset.build as build_module
+from partgraph.dataset.build import box_stage
+from partgraph.geometry.congruence import CopyIndex, copy_transform
+from partgraph.geometry.obb import box_contains, fit_obb
+from partgraph.hierarchy import Part, PartMesh, Shape
+
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+QUARTER_Y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+
+
+def _irregular(seed: int = 0, count: int = 60) -> np.ndarray:
+    """Points (count, 3) with no symmetry of their own."""
+    return np.random.default_rng(seed).normal(size=(count, 3)) * [0.3, 0.1, 0.05]
+
+
+def _moved(points: np.ndarray, matrix: np.ndarray, offset, seed: int = 1) -> np.ndarray:
+    moved = points @ matrix.T + np.asarray(offset)
+    return moved[np.random.default_rng(seed).permutation(len(moved))]
+
+
+@pytest.mark.parametrize("matrix", [np.eye(3), MIRROR_X, QUARTER_Y])
+def test_a_moved_copy_is_found_in_any_vertex_order(matrix):
+    source = _irregular()
+    found = copy_transform(source, _moved(source, matrix, [2.0, -1.0, 0.5]))
+    assert found is not None
+    np.testing.assert_array_equal(found, matrix)
+
+
+def test_a_near_copy_or_another_set_is_not_a_copy():
+    source = _irregular()
+    nudged = source.copy()
+    nudged[7] += 1e-6  # far above the 1e-9 relative tolerance
+    assert copy_transform(source, nudged + 1.0) is None
+    assert copy_transform(source, _irregular(seed=3)) is None
+    assert copy_transform(source, source[:-1]) is None
+    # A turn about a non-axis direction is not one of the signed permutations.
+    c, s = np.cos(0.3), np.sin(0.3)
+    assert copy_transform(source, source @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T) is None
+
+
+def test_copy_index_returns_the_first_registered_match():
+    index = CopyIndex()
+    source = _irregular()
+    index.add(_irregular(seed=5), "other")
+    index.add(source, "original")
+    matrix, value = index.find(_moved(source, MIRROR_X, [1.0, 0.0, 0.0]))
+    assert value == "original"
+    np.testing.assert_array_equal(matrix, MIRROR_X)
+    assert index.find(_irregular(seed=9)) is None
+
+
+def _convex_part(points: np.ndarray, label: str) -> Part:
+    # A mesh's faces do not enter the box stage; one triangle keeps the mesh valid.
+    return Part(label, mesh=PartMesh(points, np.array([[0, 1, 2]])))
+
+
+def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeypatch):
+    arm = _irregular(count=80)
+    left = _convex_part(arm + [-0.5, 0.0, 0.0], "arm")
+    right = _convex_part(arm @ MIRROR_X.T + [0.5, 0.0, 0.0], "arm")
+    seat = _convex_part(_irregular(seed=4, count=80), "seat")
+    shape = Shape(Part("chair", children=[left, right, seat]), anno_id="s", category="Chair")
+    for k, part in enumerate(shape.parts()):
+        part.id = k
+    calls = []
+    monkeypatch.setattr(build_module, "fit_obb", lambda v: calls.append(len(v)) or fit_obb(v))
+    box_stage(shape)
+    assert len(calls) == 3  # left arm, seat, chair; the right arm is the left one mirrored
+    np.testing.assert_allclose(right.box.size, left.box.size, rtol=1e-12)
+    mirrored = np.abs(MIRROR_X @ left.box.rotation)
+    np.testing.assert_allclose(np.abs(right.box.rotation), mirrored, atol=1e-12)
+    np.testing.assert_allclose(right.box.center, MIRROR_X @ left.box.center, atol=1e-12)
+    for part in (left, right, seat):
+        assert box_contains(part.box, part.mesh.vertices, tol=1e-9)
