@@ -476,11 +476,16 @@ def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndar
     axes = axes - np.outer(axes @ along, along)
     norm = np.linalg.norm(axes, axis=1)
     axes = axes[norm > 0.1] / norm[norm > 0.1, None]
+    # u and -u give the same half-turn, and both frames often share axes: one each.
+    axes *= np.where(axes[np.arange(len(axes)), np.abs(axes).argmax(axis=1)] < 0, -1.0, 1.0)[
+        :, None
+    ]
+    _, first = np.unique(np.round(axes, 6), axis=0, return_index=True)
     out = []
-    for u in axes:
+    for u in axes[np.sort(first)]:
         matrix = 2.0 * np.outer(u, u) - np.eye(3)
         out.append((matrix, mid - matrix @ mid))
-    return _distinct(out, max(a.radius, b.radius))
+    return out
 
 
 def _direct_fit(
