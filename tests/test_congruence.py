@@ -53,9 +53,10 @@ def test_copy_index_returns_the_first_registered_match():
     source = _irregular()
     index.add(_irregular(seed=5), "other")
     index.add(source, "original")
-    matrix, value = index.find(_moved(source, MIRROR_X, [1.0, 0.0, 0.0]))
+    matrix, offset, value = index.find(_moved(source, MIRROR_X, [1.0, 0.0, 0.0]))
     assert value == "original"
     np.testing.assert_array_equal(matrix, MIRROR_X)
+    np.testing.assert_allclose(offset, [1.0, 0.0, 0.0], atol=1e-12)
     assert index.find(_irregular(seed=9)) is None
 
 

@@ -231,3 +231,43 @@ def test_copies_side_by_side_take_the_half_turn_without_a_search(monkeypatch):
     assert fit is not None and fit.error < 1e-6
     assert fit.params[6] == pytest.approx(np.pi)
     assert _maps_onto("ROT_SYM", fit.params, leg, other)
+
+
+def test_copies_share_one_reference_and_each_motion_is_measured_once(monkeypatch):
+    """A row of five translated copies: every pair is a translation, and its error is
+    measured on the reference part, once for all ten pairs."""
+    import partgraph.relations.symmetry as symmetry
+    from partgraph.relations.features import link_copies
+
+    bracket = _bracket()
+    row = [_moved(bracket, np.eye(3), np.array([0.0, 0.0, 0.5 * k])) for k in range(5)]
+    parts = [prepare_part(m) for m in row]
+    link_copies(parts, ["slat"] * 5)
+    assert all(p.copy[0] is parts[0] for p in parts)
+    calls = []
+    measured = symmetry._measured_error
+    monkeypatch.setattr(
+        symmetry,
+        "_measured_error",
+        lambda a, b, *rest: calls.append((a, b)) or measured(a, b, *rest),
+    )
+    edges = detect_sibling_relations(row, ["slat"] * 5, RelationConfig(types=("TRANS_SYM",)))
+    assert {(e.part_a, e.part_b) for e in edges} == {
+        (i, j) for i in range(5) for j in range(i + 1, 5)
+    }
+    assert all(e.dist < 1e-6 for e in edges)
+    assert all(a is b for a, b in calls)  # measured on the reference only
+    assert len(calls) == 1  # every pair's translation pulls back to the identity
+
+
+def test_a_near_copy_is_measured_on_its_own():
+    from partgraph.relations.features import link_copies
+
+    bracket = _bracket()
+    nudged = PartMesh(
+        bracket.vertices + np.where(np.arange(len(bracket.vertices)) == 3, 1e-6, 0.0)[:, None],
+        bracket.faces,
+    )
+    parts = [prepare_part(bracket), prepare_part(_moved(nudged, np.eye(3), np.array([1.0, 0, 0])))]
+    link_copies(parts, ["leg", "leg"])
+    assert parts[1].copy[0] is parts[1]

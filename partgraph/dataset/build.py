@@ -103,7 +103,7 @@ def box_stage(shape: Shape) -> dict[int, np.ndarray]:
                 part.box = fit_obb(hull)
                 fitted.add(hull, part.box)
             else:
-                matrix, box = copy
+                matrix, _, box = copy
                 part.box = box_in_frame(hull, matrix @ box.rotation)
         except ValueError as exc:
             raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.rotation import signed_permutations
+from partgraph.hierarchy import PartMesh
 
 COPY_TOLERANCE = 1e-9
 """Largest vertex mismatch of a copy, relative to the set's largest extent."""
@@ -30,10 +31,13 @@ _SIGNED = _SIGNED[_ORDER]
 
 
 class _Entry:
-    """A registered point set: centred points (H, 3), sorted radii (H,), a KD-tree."""
+    """A registered point set: centred points (H, 3), sorted radii (H,), a KD-tree, and
+    optionally the triangles (F, 3) over the points."""
 
-    def __init__(self, points: np.ndarray, value) -> None:
-        self.centred = points - points.mean(axis=0)
+    def __init__(self, points: np.ndarray, value, faces: np.ndarray | None = None) -> None:
+        self.mean = points.mean(axis=0)
+        self.centred = points - self.mean
+        self.faces = faces
         self.radii = np.sort(np.linalg.norm(self.centred, axis=1))
         self.scale = float(np.ptp(points, axis=0).max())
         self.value = value
@@ -53,10 +57,36 @@ def copy_transform(
     ``(source - mean(source)) @ P.T`` as point sets (each point within ``tolerance``
     x the largest extent of a point of the other), or None. ``source`` (H, 3) and
     ``target`` (H', 3) are point sets in any order."""
-    return _match(_Entry(np.asarray(source, dtype=np.float64), None), target, tolerance)
+    index = CopyIndex(tolerance)
+    index.add(source, None)
+    found = index.find(target)
+    return None if found is None else found[0]
 
 
-def _match(entry: _Entry, target: np.ndarray, tolerance: float) -> np.ndarray | None:
+def mesh_copy_transform(
+    source: PartMesh, target: PartMesh, tolerance: float = COPY_TOLERANCE
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(P (3, 3), t (3,)) with ``target`` the surface of ``source`` moved by
+    ``x -> P x + t``: the vertices match as in :func:`copy_transform` and the
+    triangles correspond through that matching. None otherwise. Then every
+    point of one surface lies within ``tolerance`` x its extent of the other."""
+    index = CopyIndex(tolerance)
+    index.add(source.vertices, None, source.faces)
+    found = index.find(target.vertices, target.faces)
+    return None if found is None else found[:2]
+
+
+def _face_set(faces: np.ndarray) -> np.ndarray:
+    """Triangles (F, 3) as a sorted array of sorted vertex triples (winding ignored)."""
+    rows = np.sort(faces, axis=1)
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def _match(
+    entry: _Entry, target: np.ndarray, tolerance: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(P, index): P as in :func:`copy_transform`, and for each entry point the row of
+    ``target`` it lands on; None when no signed permutation matches."""
     points = np.asarray(target, dtype=np.float64)
     if points.shape != entry.centred.shape or len(points) == 0:
         return None
@@ -67,31 +97,43 @@ def _match(entry: _Entry, target: np.ndarray, tolerance: float) -> np.ndarray | 
         return None
     back = cKDTree(centred)
     for matrix in _SIGNED:
-        moved = entry.centred @ matrix.T
-        if back.query(moved, distance_upper_bound=2 * limit)[0].max() > limit:
+        gap, index = back.query(entry.centred @ matrix.T, distance_upper_bound=2 * limit)
+        if gap.max() > limit:
             continue
         # Both ways, so near-duplicate vertices cannot hide an unmatched one.
         if entry.tree.query(centred @ matrix, distance_upper_bound=2 * limit)[0].max() <= limit:
-            return matrix.copy()
+            return matrix.copy(), index
     return None
 
 
 class CopyIndex:
-    """Point sets seen so far, each with a value (e.g. its fitted box), looked up by
-    copy: :meth:`find` returns (P, value) of the first registered set that the
-    query is a copy of (:func:`copy_transform`), or None."""
+    """Point sets (or meshes) seen so far, each with a value (e.g. its fitted box),
+    looked up by copy: :meth:`find` returns (P, t, value) of the first registered
+    set that the query is a copy of (``query = P registered + t``, see
+    :func:`copy_transform`; with faces, the triangles must correspond too), or None."""
 
     def __init__(self, tolerance: float = COPY_TOLERANCE) -> None:
         self.tolerance = tolerance
-        self._by_size: dict[int, list[_Entry]] = {}
+        self._by_size: dict[tuple[int, int], list[_Entry]] = {}
 
-    def add(self, points: np.ndarray, value) -> None:
-        entry = _Entry(np.asarray(points, dtype=np.float64), value)
-        self._by_size.setdefault(len(entry.centred), []).append(entry)
+    def add(self, points: np.ndarray, value, faces: np.ndarray | None = None) -> None:
+        entry = _Entry(np.asarray(points, dtype=np.float64), value, faces)
+        self._by_size.setdefault(_size(points, faces), []).append(entry)
 
-    def find(self, points: np.ndarray):
-        for entry in self._by_size.get(len(points), []):
-            matrix = _match(entry, points, self.tolerance)
-            if matrix is not None:
-                return matrix, entry.value
+    def find(self, points: np.ndarray, faces: np.ndarray | None = None):
+        for entry in self._by_size.get(_size(points, faces), []):
+            found = _match(entry, points, self.tolerance)
+            if found is None:
+                continue
+            matrix, index = found
+            if faces is not None and not np.array_equal(
+                _face_set(index[entry.faces]), _face_set(faces)
+            ):
+                continue
+            offset = np.mean(points, axis=0) - matrix @ entry.mean
+            return matrix, offset, entry.value
         return None
+
+
+def _size(points: np.ndarray, faces: np.ndarray | None) -> tuple[int, int]:
+    return len(points), -1 if faces is None else len(faces)

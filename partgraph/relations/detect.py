@@ -30,7 +30,12 @@ import numpy as np
 from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance
-from partgraph.relations.features import PartGeometry, pair_threshold, prepare_part
+from partgraph.relations.features import (
+    PartGeometry,
+    link_copies,
+    pair_threshold,
+    prepare_part,
+)
 from partgraph.relations.symmetry import FitSettings, fit_symmetry
 
 
@@ -107,6 +112,7 @@ def detect_from_geometry(
     parts: list[PartGeometry | None], labels: list[str], config: RelationConfig
 ) -> list[Edge]:
     """Edges between prepared parts (None: a part without geometry, no edges)."""
+    link_copies(parts, labels)
     edges = []
     for i in range(len(parts)):
         for j in range(i + 1, len(parts)):

@@ -18,6 +18,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from partgraph.geometry.congruence import CopyIndex
 from partgraph.geometry.distance import bounding_sphere, faces_near_box, mesh_bvh
 from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import (
@@ -86,6 +87,11 @@ class PartGeometry:
         self._scene = None
         self._bvh = None
         self._origin = mesh.vertices.mean(axis=0)
+        self.copy: tuple[PartGeometry, np.ndarray, np.ndarray] | None = None
+        """(reference, P, t): this part's surface is the reference's moved by
+        ``x -> P x + t`` (:func:`link_copies`; the reference is its own)."""
+        self.error_memo: dict = {}
+        """Symmetry errors measured on this part as a reference, by motion."""
 
     @cached_property
     def hull(self) -> HullMeasures:
@@ -184,6 +190,26 @@ class PartGeometry:
         return mesh_bvh(
             remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[near]))
         )
+
+
+def link_copies(parts: list[PartGeometry | None], labels: list[str]) -> None:
+    """Set ``copy`` on every part: a sibling with the same label whose surface is an
+    earlier one's moved (a translation and a signed axis permutation,
+    :func:`~partgraph.geometry.congruence.mesh_copy_transform`) refers to it; any
+    other part is its own reference. Symmetry errors between copies of one
+    reference are then measured once on the reference, per motion."""
+    references: dict[str, CopyIndex] = {}
+    for part, label in zip(parts, labels, strict=True):
+        if part is None:
+            continue
+        index = references.setdefault(label, CopyIndex())
+        found = index.find(part.mesh.vertices, part.mesh.faces)
+        if found is None:
+            part.copy = (part, np.eye(3), np.zeros(3))
+            index.add(part.mesh.vertices, part, part.mesh.faces)
+        else:
+            matrix, offset, reference = found
+            part.copy = (reference, matrix, offset)
 
 
 def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:

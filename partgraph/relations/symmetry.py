@@ -225,7 +225,57 @@ def fitting_error(
     b's surface; and the same from b's samples, mapped back, to a's surface. When
     the first direction already exceeds ``stop_above`` it is returned alone.
     ``dense`` uses each part's dense samples (all of them) instead.
+
+    Between two copies of one reference part (``PartGeometry.copy``) the motion is
+    pulled back onto the reference, ``G = C_b^-1 (M, t) C_a``, and the error of G
+    from the reference onto itself is measured once and reused: the two surfaces
+    are the reference's moved, so both errors bound the same distance.
     """
+    pulled = _pulled_back(a, b, matrix, translation)
+    if pulled is None:
+        return _measured_error(a, b, matrix, translation, points, quantile, stop_above, dense)
+    reference, g_matrix, g_translation = pulled
+    key = (
+        (np.round(g_matrix, 9) + 0.0).tobytes(),
+        (np.round(g_translation / reference.radius, 9) + 0.0).tobytes(),
+        points,
+        quantile,
+        dense,
+    )
+    known = reference.error_memo.get(key)
+    # A stored error is the full two-way value, or a one-way value above its stop.
+    if known is not None and (known[1] or known[0] > stop_above):
+        return known[0]
+    error = _measured_error(
+        reference, reference, g_matrix, g_translation, points, quantile, stop_above, dense
+    )
+    reference.error_memo[key] = (error, error <= stop_above)
+    return error
+
+
+def _pulled_back(
+    a: PartGeometry, b: PartGeometry, matrix: np.ndarray, translation: np.ndarray
+) -> tuple[PartGeometry, np.ndarray, np.ndarray] | None:
+    """(reference, G matrix, G translation) when a and b are copies of one reference."""
+    if a.copy is None or b.copy is None or a.copy[0] is not b.copy[0]:
+        return None
+    reference, p_a, t_a = a.copy
+    _, p_b, t_b = b.copy
+    # x -> P_b^T (M (P_a x + t_a) + t - t_b)
+    return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
+
+
+def _measured_error(
+    a: PartGeometry,
+    b: PartGeometry,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+    points: int,
+    quantile: float,
+    stop_above: float,
+    dense: bool,
+) -> float:
+    """:func:`fitting_error` measured on the two parts' own samples and surfaces."""
     pts_a = a.dense_samples if dense else a.samples[:points]
     pts_b = b.dense_samples if dense else b.samples[:points]
     forward = b.surface_distance_to(apply_transform(pts_a, matrix, translation))
