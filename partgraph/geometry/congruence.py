@@ -1,16 +1,21 @@
-"""Copies among point sets: is one set another moved by a translation and a signed
-axis permutation (a mirror or a quarter/half turn about the world axes)?
+"""Copies among point sets and meshes: is one another moved by a translation and a
+signed axis permutation (a mirror, or a quarter or half turn about the world axes)?
 
 Furniture repeats parts: four legs, rows of slats, left and right arms mirrored
-through the x = 0 plane. A copy's minimum-volume box is the original's box moved
-the same way, so the box stage fits each distinct hull once and gives every copy
-the moved frame (:class:`CopyIndex`); copies then get congruent boxes, not boxes of
-two independent searches. Only the 48 signed permutations are tried: they cover
-world-axis mirrors and quarter turns, and cost 48 nearest-neighbour queries at most.
+through the x = 0 plane. Two stages use that:
 
-Point sets here are small (convex hull vertices, H of a few hundred), and the test
-is strict: both sets, centred on their means, match vertex for vertex within
-``tolerance`` times their size in both directions.
+* boxes: a copy's minimum-volume box is the original's box moved the same way, so
+  the box stage fits each distinct hull once (:class:`CopyIndex` over hull
+  vertices) and copies get congruent boxes, not the boxes of two searches;
+* symmetry: between copies of one part, a candidate motion pulled back onto the
+  original has the same fitting error, measured once
+  (:func:`partgraph.relations.features.link_copies`, whose copies must also have
+  corresponding triangles, :func:`mesh_copy_transform`).
+
+Only the 48 signed permutations are tried, and the sorted coordinate columns rule
+out most of them before any point is matched. The test is strict: both sets,
+centred on their means, match point for point within ``tolerance`` times their
+size.
 """
 
 from __future__ import annotations
@@ -39,6 +44,10 @@ class _Entry:
         self.centred = points - self.mean
         self.faces = faces
         self.radii = np.sort(np.linalg.norm(self.centred, axis=1))
+        # Each coordinate's values, sorted: a signed permutation permutes (and negates)
+        # these columns, so they rule out most permutations before any point query.
+        self.columns = np.sort(self.centred, axis=0)
+        self.order = np.lexsort(self.centred.T[::-1])
         self.scale = float(np.ptp(points, axis=0).max())
         self.value = value
         self._tree: cKDTree | None = None
@@ -82,28 +91,49 @@ def _face_set(faces: np.ndarray) -> np.ndarray:
     return rows[np.lexsort(rows.T[::-1])]
 
 
-def _match(
-    entry: _Entry, target: np.ndarray, tolerance: float
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(P, index): P as in :func:`copy_transform`, and for each entry point the row of
-    ``target`` it lands on; None when no signed permutation matches."""
-    points = np.asarray(target, dtype=np.float64)
-    if points.shape != entry.centred.shape or len(points) == 0:
+def _match(entry: _Entry, query: _Entry, tolerance: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """(P, index): P as in :func:`copy_transform` taking ``entry`` onto ``query``, and
+    for each entry point the row of ``query`` it lands on; None when no signed
+    permutation matches."""
+    if query.centred.shape != entry.centred.shape or len(query.centred) == 0:
         return None
-    centred = points - points.mean(axis=0)
     limit = tolerance * max(entry.scale, 1e-300)
     # Distances to the mean do not change under any of the candidate motions.
-    if np.abs(np.sort(np.linalg.norm(centred, axis=1)) - entry.radii).max() > limit:
+    if np.abs(query.radii - entry.radii).max() > limit:
         return None
-    back = cKDTree(centred)
+    if np.abs(query.centred - entry.centred).max() <= limit:
+        return np.eye(3), np.arange(len(query.centred))  # translated, in the same order
+    # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
+    # by 45 degrees, which no signed permutation makes, fails here for all of them).
+    same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
+    flipped = np.abs(query.columns[:, :, None] + entry.columns[::-1, None, :]).max(axis=0)
+    can = {1.0: same, -1.0: flipped <= limit}
     for matrix in _SIGNED:
-        gap, index = back.query(entry.centred @ matrix.T, distance_upper_bound=2 * limit)
-        if gap.max() > limit:
+        rows, cols = np.nonzero(matrix)
+        if not all(can[matrix[i, j]][i, j] for i, j in zip(rows, cols, strict=True)):
             continue
-        # Both ways, so near-duplicate vertices cannot hide an unmatched one.
-        if entry.tree.query(centred @ matrix, distance_upper_bound=2 * limit)[0].max() <= limit:
+        index = _correspondence(entry.centred @ matrix.T, query, limit)
+        if index is not None:
             return matrix.copy(), index
     return None
+
+
+def _correspondence(moved: np.ndarray, query: _Entry, limit: float) -> np.ndarray | None:
+    """For each moved point (H, 3) the row of ``query`` within ``limit`` of it, when the
+    two sets match one to one; else None. Both sorted lexicographically first (exact
+    copies line up), then, when rounding reorders ties, nearest neighbours both ways."""
+    order = np.lexsort(moved.T[::-1])
+    if np.abs(moved[order] - query.centred[query.order]).max() <= limit:
+        index = np.empty(len(moved), dtype=np.int64)
+        index[order] = query.order
+        return index
+    gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
+    if gap.max() > limit:
+        return None
+    # Both ways, so near-duplicate vertices cannot hide an unmatched one.
+    if cKDTree(moved).query(query.centred, distance_upper_bound=2 * limit)[0].max() > limit:
+        return None
+    return index
 
 
 class CopyIndex:
@@ -121,8 +151,12 @@ class CopyIndex:
         self._by_size.setdefault(_size(points, faces), []).append(entry)
 
     def find(self, points: np.ndarray, faces: np.ndarray | None = None):
-        for entry in self._by_size.get(_size(points, faces), []):
-            found = _match(entry, points, self.tolerance)
+        entries = self._by_size.get(_size(points, faces), [])
+        if not entries:
+            return None
+        query = _Entry(np.asarray(points, dtype=np.float64), None, faces)
+        for entry in entries:
+            found = _match(entry, query, self.tolerance)
             if found is None:
                 continue
             matrix, index = found
@@ -130,8 +164,7 @@ class CopyIndex:
                 _face_set(index[entry.faces]), _face_set(faces)
             ):
                 continue
-            offset = np.mean(points, axis=0) - matrix @ entry.mean
-            return matrix, offset, entry.value
+            return matrix, query.mean - matrix @ entry.mean, entry.value
         return None
 
 
