@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -131,6 +132,16 @@ class PartMesh:
         f.setflags(write=False)
         object.__setattr__(self, "vertices", v)
         object.__setattr__(self, "faces", f)
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(F,) triangle areas in squared shape units, computed once a mesh (sampling,
+        moments and clean-up checks all ask for them)."""
+        from partgraph.geometry.mesh import triangle_areas  # geometry imports this module
+
+        areas = triangle_areas(self.vertices, self.faces)
+        areas.setflags(write=False)
+        return areas
 
     @staticmethod
     def concatenate(meshes: list[PartMesh]) -> PartMesh:

@@ -90,7 +90,7 @@ def clean_mesh(mesh: PartMesh) -> PartMesh:
 
 def surface_area(mesh: PartMesh) -> float:
     """Total triangle area of ``mesh``."""
-    return float(triangle_areas(mesh.vertices, mesh.faces).sum()) if len(mesh.faces) else 0.0
+    return float(mesh.face_areas.sum()) if len(mesh.faces) else 0.0
 
 
 def clean_subtree_meshes(shape: Shape) -> list[PartMesh]:

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from partgraph.errors import PartgraphError
-from partgraph.geometry.mesh import clean_mesh, triangle_areas
+from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import PartMesh, Shape
 
 
@@ -45,8 +45,7 @@ def sample_surface(
     if count < 0:
         raise ValueError(f"sample count must be >= 0, got {count}")
     cleaned = clean_mesh(mesh)
-    triangles = cleaned.vertices[cleaned.faces]  # (F, 3, 3)
-    areas = triangle_areas(cleaned.vertices, cleaned.faces) if len(triangles) else np.zeros(0)
+    areas = cleaned.face_areas
     total = float(areas.sum())
     if not total > 0.0:
         raise ZeroAreaError(
@@ -64,7 +63,8 @@ def sample_surface(
     uv = rng.random((count, 2))
     outside = uv.sum(axis=1) > 1.0
     uv[outside] = 1.0 - uv[outside]
-    a, b, c = triangles[face, 0], triangles[face, 1], triangles[face, 2]
+    corners = cleaned.vertices[cleaned.faces[face]]  # (count, 3, 3)
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     points = a + uv[:, :1] * (b - a) + uv[:, 1:] * (c - a)
     if not with_normals:
         return points

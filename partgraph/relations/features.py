@@ -24,7 +24,6 @@ from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import (
     clean_mesh,
     remove_unreferenced_vertices,
-    triangle_areas,
     unique_rows,
 )
 from partgraph.geometry.obb import fit_obb
@@ -40,7 +39,7 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     uniformly on the surface (closed-form per triangle, so no sampling noise).
     """
     tri = mesh.vertices[mesh.faces]
-    areas = triangle_areas(mesh.vertices, mesh.faces)
+    areas = mesh.face_areas
     total = float(areas.sum())
     if total <= 0:
         raise ValueError("surface_moments: the mesh has zero area")
@@ -236,6 +235,6 @@ def prepare_part(
     cleaned = clean_mesh(mesh)
     if cleaned.is_empty or not np.all(np.isfinite(cleaned.vertices)):
         return None
-    if triangle_areas(cleaned.vertices, cleaned.faces).sum() <= 0:
+    if cleaned.face_areas.sum() <= 0:
         return None
     return PartGeometry(cleaned, samples, seed, box, hull)
