@@ -74,7 +74,9 @@ def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeyp
     for k, part in enumerate(shape.parts()):
         part.id = k
     calls = []
-    monkeypatch.setattr(build_module, "fit_obb", lambda v: calls.append(len(v)) or fit_obb(v))
+    monkeypatch.setattr(
+        build_module, "fit_obb", lambda v, hull=None: calls.append(len(v)) or fit_obb(v, hull)
+    )
     box_stage(shape)
     assert len(calls) == 3  # left arm, seat, chair; the right arm is the left one mirrored
     np.testing.assert_allclose(right.box.size, left.box.size, rtol=1e-12)

@@ -247,3 +247,18 @@ def test_every_fixture_node_is_contained_and_not_worse_than_pca():
             _check_frame(box)
             checked += 1
     assert checked > 100
+
+
+def test_a_given_hull_gives_the_box_of_the_points_themselves():
+    """The box stage hands fit_obb the hull it already has: same box, far from the origin
+    too (the hull is of the points before centring)."""
+    rng = np.random.default_rng(7)
+    points = rng.normal(size=(400, 3)) * [0.4, 0.2, 0.05] @ _random_rotation(rng).T + [
+        3.0,
+        -2.0,
+        5.0,
+    ]
+    given = fit_obb(points, ConvexHull(points))
+    own = fit_obb(points)
+    assert box_contains(given, points, tol=1e-9)
+    assert np.prod(given.size) == pytest.approx(np.prod(own.size), rel=1e-6)

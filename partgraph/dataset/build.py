@@ -23,7 +23,7 @@ import numpy as np
 
 from partgraph.dataset.config import RECORDS_DIR, ShapeTask
 from partgraph.geometry.congruence import CopyIndex
-from partgraph.geometry.hull import hull_points
+from partgraph.geometry.hull import convex_hull, hull_points
 from partgraph.geometry.mesh import clean_subtree_meshes
 from partgraph.geometry.obb import box_in_frame, fit_obb
 from partgraph.geometry.sampling import sample_shape
@@ -95,12 +95,14 @@ def box_stage(shape: Shape) -> dict[int, np.ndarray]:
             hulls[part.id] = pieces[0]
             part.box = part.children[0].box
             continue
-        hull = hull_points(np.concatenate(pieces or [np.zeros((0, 3))]))
+        points = np.concatenate(pieces or [np.zeros((0, 3))])
+        qhull = convex_hull(points)  # one qhull a node: for the hull points and the box
+        hull = hull_points(points, qhull)
         hulls[part.id] = hull
         try:
             copy = fitted.find(hull)
             if copy is None:
-                part.box = fit_obb(hull)
+                part.box = fit_obb(points, qhull)
                 fitted.add(hull, part.box)
             else:
                 matrix, _, box = copy

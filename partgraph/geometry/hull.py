@@ -86,18 +86,29 @@ def _flat_measures(x: np.ndarray) -> HullMeasures:
     return HullMeasures(0.0, 2.0 * float(polygon.volume), float(polygon.area) / 4.0)
 
 
-def hull_points(points: np.ndarray) -> np.ndarray:
+def convex_hull(points: np.ndarray) -> ConvexHull | None:
+    """qhull's 3-D convex hull of points (N, 3), or None when there are at most 4 points
+    or they are flat or collinear to qhull's precision."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(x) <= 4:
+        return None
+    try:
+        return ConvexHull(x)
+    except QhullError:
+        return None
+
+
+def hull_points(points: np.ndarray, hull: ConvexHull | None = None) -> np.ndarray:
     """The vertices (H, 3) of the convex hull of points (N, 3), in qhull's order; all
-    distinct points when the hull is flat or collinear. The hull of a union is the
-    hull of its parts' hull points, so a parent's hull never needs its children's
-    full vertex arrays."""
+    distinct points when the hull is flat or collinear, and all points when there
+    are at most 4. ``hull``: their :func:`convex_hull` when the caller has it. The
+    hull of a union is the hull of its parts' hull points, so a parent's hull
+    never needs its children's full vertex arrays."""
     x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(x) <= 4:
         return x
-    try:
-        return x[ConvexHull(x).vertices]
-    except QhullError:
-        return unique_rows(x)[0]
+    hull = hull if hull is not None else convex_hull(x)
+    return x[hull.vertices] if hull is not None else unique_rows(x)[0]
 
 
 def hull_measures(vertices: np.ndarray) -> HullMeasures:

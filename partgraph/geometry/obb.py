@@ -96,17 +96,18 @@ _FINE_LEVEL = 10  # fine search stops below 0.1 / 2**10 ~ 1e-4 rad (exact re-fit
 # Public API
 
 
-def fit_obb(vertices: np.ndarray) -> Box:
+def fit_obb(vertices: np.ndarray, hull: ConvexHull | None = None) -> Box:
     """Minimum-volume oriented box (canonical frame, see module docstring) that
-    contains every vertex of ``vertices`` (N, 3). Raises ValueError when empty or
-    non-finite."""
+    contains every vertex of ``vertices`` (N, 3). ``hull``: scipy's convex hull of
+    exactly these vertices when the caller has it (the box stage), so it is not
+    computed again. Raises ValueError when empty or non-finite."""
     pts = _validated(vertices)
     origin = pts.mean(axis=0)
     x = pts - origin
     scale = float(np.ptp(x, axis=0).max())
     if scale == 0.0:
         return _canonical_box(origin, np.eye(3), x)
-    hull = _hull(x, scale)
+    hull = _hull(x, scale, hull)
     if hull is None:
         return _canonical_box(origin, _low_rank_frame(x, scale), x)
     rotation = _search(x, hull)
@@ -155,14 +156,17 @@ def _validated(vertices: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _hull(x: np.ndarray, scale: float) -> ConvexHull | None:
-    """3-D hull of centred points, or None when they are flat or collinear."""
+def _hull(x: np.ndarray, scale: float, hull: ConvexHull | None = None) -> ConvexHull | None:
+    """3-D hull of centred points (or the given hull of the same points before
+    centring: the search uses only its vertex indices, facet normals, areas and
+    volume, none of which centring changes), or None when they are flat or collinear."""
     if len(x) < 4:
         return None
-    try:
-        hull = ConvexHull(x)
-    except QhullError:  # flat or collinear to qhull's precision
-        return None
+    if hull is None:
+        try:
+            hull = ConvexHull(x)
+        except QhullError:  # flat or collinear to qhull's precision
+            return None
     # qhull can also succeed on points flat to rounding error and return a sliver;
     # such a hull is thinner than _FLAT_RATIO of the scale everywhere.
     if hull.volume <= _FLAT_RATIO * scale**3:
