@@ -237,13 +237,16 @@ def test_copies_share_one_reference_and_each_motion_is_measured_once(monkeypatch
     """A row of five translated copies: every pair is a translation, and its error is
     measured on the reference part, once for all ten pairs."""
     import partgraph.relations.symmetry as symmetry
-    from partgraph.relations.features import link_copies
+    from partgraph.relations.features import prepare_siblings
 
     bracket = _bracket()
     row = [_moved(bracket, np.eye(3), np.array([0.0, 0.0, 0.5 * k])) for k in range(5)]
-    parts = [prepare_part(m) for m in row]
-    link_copies(parts, ["slat"] * 5)
+    parts = prepare_siblings(row, ["slat"] * 5)
     assert all(p.copy[0] is parts[0] for p in parts)
+    # A copy's measures are its reference's, moved.
+    np.testing.assert_allclose(parts[3].centroid, parts[0].centroid + [0.0, 0.0, 1.5], atol=1e-12)
+    np.testing.assert_allclose(parts[3].samples, parts[0].samples + [0.0, 0.0, 1.5], atol=1e-12)
+    assert parts[3].radius == parts[0].radius
     calls = []
     measured = symmetry._measured_error
     monkeypatch.setattr(
@@ -261,13 +264,17 @@ def test_copies_share_one_reference_and_each_motion_is_measured_once(monkeypatch
 
 
 def test_a_near_copy_is_measured_on_its_own():
-    from partgraph.relations.features import link_copies
+    from partgraph.relations.features import prepare_siblings
 
     bracket = _bracket()
     nudged = PartMesh(
         bracket.vertices + np.where(np.arange(len(bracket.vertices)) == 3, 1e-6, 0.0)[:, None],
         bracket.faces,
     )
-    parts = [prepare_part(bracket), prepare_part(_moved(nudged, np.eye(3), np.array([1.0, 0, 0])))]
-    link_copies(parts, ["leg", "leg"])
+    moved = _moved(nudged, np.eye(3), np.array([1.0, 0, 0]))
+    parts = prepare_siblings([bracket, moved], ["leg", "leg"])
     assert parts[1].copy[0] is parts[1]
+    # Same surface, other label: not linked either (symmetry is tested within a label).
+    copy = _moved(bracket, np.eye(3), np.array([1.0, 0, 0]))
+    assert prepare_siblings([bracket, copy], ["leg", "arm"])[1].copy[0] is not None
+    assert not prepare_siblings([bracket, copy], ["leg", "arm"])[1].is_copy

@@ -32,9 +32,9 @@ from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance
 from partgraph.relations.features import (
     PartGeometry,
-    link_copies,
+    SiblingError,
     pair_threshold,
-    prepare_part,
+    prepare_siblings,
 )
 from partgraph.relations.symmetry import FitSettings, fit_symmetry
 
@@ -112,7 +112,6 @@ def detect_from_geometry(
     parts: list[PartGeometry | None], labels: list[str], config: RelationConfig
 ) -> list[Edge]:
     """Edges between prepared parts (None: a part without geometry, no edges)."""
-    link_copies(parts, labels)
     edges = []
     for i in range(len(parts)):
         for j in range(i + 1, len(parts)):
@@ -143,10 +142,7 @@ def detect_sibling_relations(
         raise ValueError(f"{len(meshes)} meshes but {len(labels)} labels")
     if boxes is not None and len(boxes) != len(meshes):
         raise ValueError(f"{len(meshes)} meshes but {len(boxes)} boxes")
-    parts = [
-        prepare_part(m, config.samples, config.seed, boxes[i] if boxes else None)
-        for i, m in enumerate(meshes)
-    ]
+    parts = prepare_siblings(meshes, labels, config.samples, config.seed, boxes)
     return detect_from_geometry(parts, labels, config)
 
 
@@ -166,14 +162,20 @@ def annotate_relations(
         if len(parent.children) < 2:
             parent.edges = []
             continue
-        parts = []
-        for child in parent.children:
-            try:
-                mesh = meshes[child.id] if meshes is not None else child.subtree_mesh()
-                hull = hulls.get(child.id) if hulls is not None else None
-                parts.append(prepare_part(mesh, config.samples, config.seed, child.box, hull))
-            except ValueError as exc:
-                raise RelationError(
-                    f"shape {shape.name}, part {child.id} ({child.full_label}): {exc}"
-                ) from exc
-        parent.edges = detect_from_geometry(parts, [c.label for c in parent.children], config)
+        children = parent.children
+        labels = [c.label for c in children]
+        try:
+            parts = prepare_siblings(
+                [meshes[c.id] if meshes is not None else c.subtree_mesh() for c in children],
+                labels,
+                config.samples,
+                config.seed,
+                [c.box for c in children],
+                [hulls.get(c.id) for c in children] if hulls is not None else None,
+            )
+        except SiblingError as exc:
+            child = children[exc.index]
+            raise RelationError(
+                f"shape {shape.name}, part {child.id} ({child.full_label}): {exc}"
+            ) from exc
+        parent.edges = detect_from_geometry(parts, labels, config)

@@ -13,6 +13,7 @@ tessellation, except the samples, which are drawn with a fixed seed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cached_property
 
 import numpy as np
@@ -72,30 +73,46 @@ class PartGeometry:
         seed: int = 0,
         box: Box | None = None,
         hull: np.ndarray | None = None,
+        copy_of: tuple[PartGeometry, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.mesh = mesh
-        self.area, self.centroid, self._covariance = surface_moments(mesh)
-        # One hull a part: the sphere and the hull measures depend on it only.
-        self._hull_points = hull_points(mesh.vertices) if hull is None else hull
-        center, radius = bounding_sphere(self._hull_points, on_hull=True)
-        self.sphere_center = np.asarray(center, dtype=np.float64)
-        self.radius = float(radius)
         self._box = box
         self._sample_count = samples
         self._seed = seed
         self._scene = None
         self._bvh = None
         self._origin = mesh.vertices.mean(axis=0)
-        self.copy: tuple[PartGeometry, np.ndarray, np.ndarray] | None = None
-        """(reference, P, t): this part's surface is the reference's moved by
-        ``x -> P x + t`` (:func:`link_copies`; the reference is its own)."""
         self.error_memo: dict = {}
         """Symmetry errors measured on this part as a reference, by motion."""
+        if copy_of is None:
+            self.copy = (self, np.eye(3), np.zeros(3))
+            self.area, self.centroid, self._covariance = surface_moments(mesh)
+            # One hull a part: the sphere and the hull measures depend on it only.
+            self._hull_points = hull_points(mesh.vertices) if hull is None else hull
+            center, radius = bounding_sphere(self._hull_points, on_hull=True)
+        else:
+            reference, matrix, offset = self.copy = copy_of
+            # A moved copy: every measure of the surface is the reference's, moved.
+            self.area = reference.area
+            self.centroid = matrix @ reference.centroid + offset
+            self._covariance = matrix @ reference._covariance @ matrix.T
+            self._hull_points = reference._hull_points @ matrix.T + offset
+            center, radius = matrix @ reference.sphere_center + offset, reference.radius
+        self.sphere_center = np.asarray(center, dtype=np.float64)
+        self.radius = float(radius)
+
+    copy: tuple[PartGeometry, np.ndarray, np.ndarray]
+    """(reference, P, t): this part's surface is the reference's moved by ``x -> P x + t``
+    (:func:`prepare_siblings`); a part that is no copy is its own reference."""
+
+    @property
+    def is_copy(self) -> bool:
+        return self.copy[0] is not self
 
     @cached_property
     def hull(self) -> HullMeasures:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
-        return hull_measures(self._hull_points)
+        return self.copy[0].hull if self.is_copy else hull_measures(self._hull_points)
 
     @cached_property
     def box(self) -> Box:
@@ -111,6 +128,9 @@ class PartGeometry:
 
     @cached_property
     def _sampled(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.is_copy:
+            reference, matrix, offset = self.copy
+            return reference.samples @ matrix.T + offset, reference.normals @ matrix.T
         points, normals = sample_surface(
             self.mesh, count=self._sample_count, seed=self._seed, with_normals=True
         )
@@ -121,7 +141,10 @@ class PartGeometry:
         """(D, 3) points for errors near a threshold: 4 S more surface samples (another
         seed) plus up to 4 S of the mesh vertices, where a near-miss's largest
         misfit usually is (corners). Vertices are taken in sorted order, so the
-        set does not depend on the vertex order."""
+        set does not depend on the vertex order. A copy's are its reference's, moved."""
+        if self.is_copy:
+            reference, matrix, offset = self.copy
+            return reference.dense_samples @ matrix.T + offset
         count = 4 * self._sample_count
         points = sample_surface(self.mesh, count=count, seed=self._seed + 1)
         corners = unique_rows(self.mesh.vertices)[0]
@@ -191,24 +214,50 @@ class PartGeometry:
         )
 
 
-def link_copies(parts: list[PartGeometry | None], labels: list[str]) -> None:
-    """Set ``copy`` on every part: a sibling with the same label whose surface is an
-    earlier one's moved (a translation and a signed axis permutation,
-    :func:`~partgraph.geometry.congruence.mesh_copy_transform`) refers to it; any
-    other part is its own reference. Symmetry errors between copies of one
-    reference are then measured once on the reference, per motion."""
+def prepare_siblings(
+    meshes: Sequence[PartMesh],
+    labels: Sequence[str],
+    samples: int = 256,
+    seed: int = 0,
+    boxes: Sequence[Box | None] | None = None,
+    hulls: Sequence[np.ndarray | None] | None = None,
+) -> list[PartGeometry | None]:
+    """:func:`prepare_part` of each sibling (parallel lists; ``boxes`` and ``hulls`` as
+    there), with copies linked: a sibling whose cleaned surface is an earlier one's
+    with the same label, moved by a translation and a signed axis permutation
+    (:class:`~partgraph.geometry.congruence.CopyIndex` with triangles), takes that
+    part's measures and samples, moved, and symmetry errors between copies of one
+    reference are measured once on the reference, per motion."""
     references: dict[str, CopyIndex] = {}
-    for part, label in zip(parts, labels, strict=True):
-        if part is None:
-            continue
-        index = references.setdefault(label, CopyIndex())
-        found = index.find(part.mesh.vertices, part.mesh.faces)
-        if found is None:
-            part.copy = (part, np.eye(3), np.zeros(3))
-            index.add(part.mesh.vertices, part, part.mesh.faces)
-        else:
-            matrix, offset, reference = found
-            part.copy = (reference, matrix, offset)
+    parts: list[PartGeometry | None] = []
+    for k, (mesh, label) in enumerate(zip(meshes, labels, strict=True)):
+        box = boxes[k] if boxes is not None else None
+        hull = hulls[k] if hulls is not None else None
+        try:
+            cleaned = _cleaned(mesh)
+            if cleaned is None:
+                parts.append(None)
+                continue
+            index = references.setdefault(label, CopyIndex())
+            found = index.find(cleaned.vertices, cleaned.faces)
+            if found is None:
+                part = PartGeometry(cleaned, samples, seed, box, hull)
+                index.add(cleaned.vertices, part, cleaned.faces)
+            else:
+                matrix, offset, reference = found
+                part = PartGeometry(cleaned, samples, seed, box, hull, (reference, matrix, offset))
+        except ValueError as exc:
+            raise SiblingError(k, exc) from exc
+        parts.append(part)
+    return parts
+
+
+class SiblingError(ValueError):
+    """The geometry of sibling ``index`` could not be prepared; the message says why."""
+
+    def __init__(self, index: int, cause: Exception) -> None:
+        super().__init__(str(cause))
+        self.index = index
 
 
 def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:
@@ -232,9 +281,15 @@ def prepare_part(
     has them (the dataset pipeline does); otherwise they are computed here.
     ``samples`` surface samples with normals are drawn with ``seed`` when first needed.
     """
+    cleaned = _cleaned(mesh)
+    return None if cleaned is None else PartGeometry(cleaned, samples, seed, box, hull)
+
+
+def _cleaned(mesh: PartMesh) -> PartMesh | None:
+    """The cleaned mesh, or None when it has no finite geometry with area."""
     cleaned = clean_mesh(mesh)
     if cleaned.is_empty or not np.all(np.isfinite(cleaned.vertices)):
         return None
     if cleaned.face_areas.sum() <= 0:
         return None
-    return PartGeometry(cleaned, samples, seed, box, hull)
+    return cleaned
