@@ -11,12 +11,19 @@ StructureNet's layout and conventions (docs/format.md, section 2.4.1):
   ``b = Rot(axis, angle) (a - pivot) + pivot``; the pivot is the point of the axis
   closest to the midpoint of the two centroids.
 
-How a transform is found (see :func:`fit_symmetry`): candidates come from the two
-parts' centroids and frames (the fitted box and the exact principal axes, every
-signed axis pairing whose extents agree), are ranked by a cheap sample-based
-score, and the best few are refined by a short point-to-plane ICP on both
+How a transform is found (see :func:`fit_symmetry`): first the direct candidate of
+an exact pair (the centroid translation, the reflection through the centroids'
+bisector, or the best half-turn about an axis through their midpoint), accepted
+without a search when its error is well below the threshold; otherwise
+candidates from the two parts' centroids and frames (the fitted box and the exact
+principal axes, every signed axis pairing whose extents agree), ranked by a cheap
+sample-based score, the best few refined by a short point-to-plane ICP on both
 parts' samples, projected after every step onto the symmetry type (a pure
 translation, a reflection, or a rotation without screw motion).
+
+Between copies of one part (``PartGeometry.copy``, found by
+:func:`~partgraph.relations.features.prepare_siblings`) each error is measured
+once on the reference part for the motion pulled back onto it, and reused.
 
 The fitting error (:func:`fitting_error`) is measured against the surfaces, not
 against a second sample: the larger over the two directions of the largest
