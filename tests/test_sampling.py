@@ -136,3 +136,23 @@ def test_sample_shape_names_the_part_without_surface():
     shape.parts()[4].mesh = PartMesh(np.zeros((3, 3)), [[0, 1, 2]])
     with pytest.raises(ZeroAreaError, match=r"shape s1, part 4 \(root/c\)"):
         sample_shape(shape)
+
+
+def test_clean_union_of_cleaned_meshes_equals_cleaning_their_raw_union():
+    """The build cleans a parent's subtree mesh from its children's cleaned meshes: the
+    same vertices and triangles, in the same order, as cleaning everything at once
+    (shared vertices welded, a triangle two children both hold kept once)."""
+    from partgraph.geometry.mesh import clean_mesh, clean_union
+    from partgraph.hierarchy import PartMesh
+
+    rng = np.random.default_rng(3)
+    grid = np.round(rng.random((30, 3)) * 4) / 4  # coarse values: many shared vertices
+    raw = []
+    for _ in range(4):
+        faces = rng.integers(0, 30, size=(25, 3))
+        raw.append(PartMesh(grid, np.vstack([faces, faces[:3, ::-1]])))  # doubled sides
+    raw.append(PartMesh(grid, raw[0].faces[:5, [1, 2, 0]]))  # triangles another child holds
+    union = clean_union([clean_mesh(m) for m in raw])
+    whole = clean_mesh(PartMesh.concatenate(raw))
+    np.testing.assert_array_equal(union.vertices, whole.vertices)
+    np.testing.assert_array_equal(union.faces, whole.faces)

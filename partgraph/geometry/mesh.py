@@ -93,8 +93,30 @@ def surface_area(mesh: PartMesh) -> float:
     return float(mesh.face_areas.sum()) if len(mesh.faces) else 0.0
 
 
+def clean_union(meshes: list[PartMesh]) -> PartMesh:
+    """:func:`clean_mesh` of the concatenation of already cleaned meshes, cheaper: only
+    welding across them and dropping triangles they repeat are left to do (a
+    cleaned mesh's triangles have distinct vertices with area, and welding by
+    identical coordinates keeps them so). The same vertices and triangles, in the
+    same order, as cleaning the raw concatenation."""
+    if len(meshes) == 1 and meshes[0].clean:
+        return meshes[0]
+    if not all(m.clean for m in meshes):
+        return clean_mesh(PartMesh.concatenate(meshes))
+    union = remove_duplicate_faces(merge_duplicate_vertices(PartMesh.concatenate(meshes)))
+    return PartMesh(union.vertices, union.faces, clean=True)
+
+
 def clean_subtree_meshes(shape: Shape) -> list[PartMesh]:
     """The cleaned subtree mesh (:func:`clean_mesh` of ``part.subtree_mesh()``) of every
     node, indexed by part id: made once a shape and shared by the sampling and
-    relation stages, which would otherwise each clean every subtree again."""
-    return [clean_mesh(part.subtree_mesh()) for part in shape.parts()]
+    relation stages, which would otherwise each clean every subtree again. Built
+    children first, each parent's as the :func:`clean_union` of its own mesh and
+    its children's."""
+    parts = shape.parts()
+    out: list[PartMesh | None] = [None] * len(parts)
+    for part in reversed(parts):  # preorder reversed: children before parents
+        own = [clean_mesh(part.mesh)] if part.mesh is not None else []
+        pieces = own + [out[c.id] for c in part.children]
+        out[part.id] = clean_union(pieces) if pieces else clean_mesh(part.subtree_mesh())
+    return out
