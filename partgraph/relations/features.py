@@ -82,8 +82,9 @@ class PartGeometry:
         self._scene = None
         self._bvh = None
         self._origin = mesh.vertices.mean(axis=0)
-        self.error_memo: dict = {}
-        """Symmetry errors measured on this part as a reference, by motion."""
+        self.motion_memo: dict = {}
+        """Symmetry errors and scores of motions of this part onto itself (copies'
+        motions pulled back onto their reference), by motion."""
         if copy_of is None:
             self.copy = (self, np.eye(3), np.zeros(3))
             self.area, self.centroid, self._covariance = surface_moments(mesh)

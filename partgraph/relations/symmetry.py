@@ -22,8 +22,8 @@ parts' samples, projected after every step onto the symmetry type (a pure
 translation, a reflection, or a rotation without screw motion).
 
 Between copies of one part (``PartGeometry.copy``, found by
-:func:`~partgraph.relations.features.prepare_siblings`) each error is measured
-once on the reference part for the motion pulled back onto it, and reused.
+:func:`~partgraph.relations.features.prepare_siblings`) each error and score is
+measured once on the reference part for the motion pulled back onto it, and reused.
 
 The fitting error (:func:`fitting_error`) is measured against the surfaces, not
 against a second sample: the larger over the two directions of the largest
@@ -242,21 +242,15 @@ def fitting_error(
     if pulled is None:
         return _measured_error(a, b, matrix, translation, points, quantile, stop_above, dense)
     reference, g_matrix, g_translation = pulled
-    key = (
-        (np.round(g_matrix, 9) + 0.0).tobytes(),
-        (np.round(g_translation / reference.radius, 9) + 0.0).tobytes(),
-        points,
-        quantile,
-        dense,
-    )
-    known = reference.error_memo.get(key)
+    key = ("error", _motion_key(reference, g_matrix, g_translation), points, quantile, dense)
+    known = reference.motion_memo.get(key)
     # A stored error is the full two-way value, or a one-way value above its stop.
     if known is not None and (known[1] or known[0] > stop_above):
         return known[0]
     error = _measured_error(
         reference, reference, g_matrix, g_translation, points, quantile, stop_above, dense
     )
-    reference.error_memo[key] = (error, error <= stop_above)
+    reference.motion_memo[key] = (error, error <= stop_above)
     return error
 
 
@@ -264,12 +258,19 @@ def _pulled_back(
     a: PartGeometry, b: PartGeometry, matrix: np.ndarray, translation: np.ndarray
 ) -> tuple[PartGeometry, np.ndarray, np.ndarray] | None:
     """(reference, G matrix, G translation) when a and b are copies of one reference."""
-    if a.copy is None or b.copy is None or a.copy[0] is not b.copy[0]:
+    if a.copy[0] is not b.copy[0]:
         return None
     reference, p_a, t_a = a.copy
     _, p_b, t_b = b.copy
     # x -> P_b^T (M (P_a x + t_a) + t - t_b)
     return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
+
+
+def _motion_key(reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bytes:
+    """A motion of the reference onto itself, rounded (1e-9; translations relative to
+    its radius), as a dictionary key."""
+    rounded = np.concatenate([matrix.ravel(), translation / reference.radius])
+    return (np.round(rounded, 9) + 0.0).tobytes()
 
 
 def _measured_error(
@@ -313,6 +314,31 @@ def quick_scores(
     trees in one batched query."""
     if not transforms:
         return np.zeros(0)
+    if a.copy[0] is not b.copy[0]:
+        return _sample_scores(a, b, transforms, count, two_sided)
+    # Copies: each motion pulled back onto the reference, scored once (as for errors).
+    reference = a.copy[0]
+    pulled = [_pulled_back(a, b, m, t)[1:] for m, t in transforms]
+    keys = [("score", _motion_key(reference, *g), count, two_sided) for g in pulled]
+    memo = reference.motion_memo
+    missing = [i for i, key in enumerate(keys) if key not in memo]
+    if missing:
+        scores = _sample_scores(
+            reference, reference, [pulled[i] for i in missing], count, two_sided
+        )
+        for i, score in zip(missing, scores, strict=True):
+            memo[keys[i]] = float(score)
+    return np.array([memo[key] for key in keys])
+
+
+def _sample_scores(
+    a: PartGeometry,
+    b: PartGeometry,
+    transforms: list[tuple[np.ndarray, np.ndarray]],
+    count: int,
+    two_sided: bool,
+) -> np.ndarray:
+    """:func:`quick_scores` on the two parts' own samples and trees."""
     mats = np.stack([m for m, _ in transforms])
     trans = np.stack([t for _, t in transforms])
     n = len(transforms)
