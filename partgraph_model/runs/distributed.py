@@ -221,12 +221,14 @@ def process_group(device: torch.device) -> Iterator[Ranks]:
         dist.destroy_process_group()
 
 
-def cuda_rng_states(ranks: Ranks, device: torch.device) -> list[torch.Tensor]:
-    """The CUDA RNG states a checkpoint keeps: every device's (one process), or, on
-    several ranks, this rank's device's state for every device index. Every rank draws
-    the same numbers, so that state is each rank's, and any rank count resumes from it."""
+def cuda_rng_states(device: torch.device) -> list[torch.Tensor]:
+    """The CUDA RNG states a checkpoint keeps: the training device's state, once for every
+    device index. Every rank draws the same numbers on its own device, so that state is
+    each rank's, and a run resumes from it on any device and any number of ranks (a
+    single-process run on ``cuda:1`` resumed on two ranks continues its own stream on
+    ``cuda:0`` too). Off CUDA: every device's state, as torch keeps them."""
     if not torch.cuda.is_available():
         return []
-    if not ranks.distributed or device.type != "cuda":
+    if device.type != "cuda":
         return torch.cuda.get_rng_state_all()
     return [torch.cuda.get_rng_state(device)] * torch.cuda.device_count()

@@ -388,7 +388,7 @@ def _train_one_epoch(cfg, run, data, weights, device, ranks, progress, writer) -
     run.epoch = epoch + 1
     if ranks.main:
         state = {"best_val": run.best, "train": train_terms, "val": val_terms}
-        _write_epoch(cfg, run, state, writer, cuda_rng_states(ranks, device))
+        _write_epoch(cfg, run, state, writer, cuda_rng_states(device))
 
 
 def _write_epoch(cfg, run, state: dict, writer, rng_cuda: list) -> None:
