@@ -39,7 +39,7 @@ def test_a_moved_copy_is_found_in_any_vertex_order(matrix):
 def test_a_near_copy_or_another_set_is_not_a_copy():
     source = _irregular()
     nudged = source.copy()
-    nudged[7] += 1e-6  # far above the 1e-9 relative tolerance
+    nudged[7] += 1e-3  # 100 times the relative tolerance
     assert copy_transform(source, nudged + 1.0) is None
     assert copy_transform(source, _irregular(seed=3)) is None
     assert copy_transform(source, source[:-1]) is None
@@ -53,10 +53,11 @@ def test_copy_index_returns_the_first_registered_match():
     source = _irregular()
     index.add(_irregular(seed=5), "other")
     index.add(source, "original")
-    matrix, offset, value = index.find(_moved(source, MIRROR_X, [1.0, 0.0, 0.0]))
+    matrix, offset, value, mismatch = index.find(_moved(source, MIRROR_X, [1.0, 0.0, 0.0]))
     assert value == "original"
     np.testing.assert_array_equal(matrix, MIRROR_X)
     np.testing.assert_allclose(offset, [1.0, 0.0, 0.0], atol=1e-12)
+    assert mismatch < 1e-12
     assert index.find(_irregular(seed=9)) is None
 
 
@@ -85,3 +86,15 @@ def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeyp
     np.testing.assert_allclose(right.box.center, MIRROR_X @ left.box.center, atol=1e-12)
     for part in (left, right, seat):
         assert box_contains(part.box, part.mesh.vertices, tol=1e-9)
+
+
+def test_copies_written_with_six_decimals_are_still_copies():
+    """OBJ files hold about 6 decimals: a mirrored copy written so is found, and the
+    mismatch it reports is that rounding."""
+    source = np.round(_irregular() + [0.3, 0.2, 0.1], 6)
+    copy = np.round(_moved(source, MIRROR_X, [0.1234567, 0.0, 0.0]), 6)
+    index = CopyIndex()
+    index.add(source, "left")
+    matrix, _, value, mismatch = index.find(copy)
+    np.testing.assert_array_equal(matrix, MIRROR_X)
+    assert value == "left" and 0.0 < mismatch < 2e-6

@@ -268,7 +268,7 @@ def test_a_near_copy_is_measured_on_its_own():
 
     bracket = _bracket()
     nudged = PartMesh(
-        bracket.vertices + np.where(np.arange(len(bracket.vertices)) == 3, 1e-6, 0.0)[:, None],
+        bracket.vertices + np.where(np.arange(len(bracket.vertices)) == 3, 1e-3, 0.0)[:, None],
         bracket.faces,
     )
     moved = _moved(nudged, np.eye(3), np.array([1.0, 0, 0]))
@@ -278,3 +278,31 @@ def test_a_near_copy_is_measured_on_its_own():
     copy = _moved(bracket, np.eye(3), np.array([1.0, 0, 0]))
     assert prepare_siblings([bracket, copy], ["leg", "arm"])[1].copy[0] is not None
     assert not prepare_siblings([bracket, copy], ["leg", "arm"])[1].is_copy
+
+
+def test_copies_joined_through_a_fitted_turn_keep_exact_copy_motions():
+    """Two classes of copies (a bracket and its translated copy; the bracket turned by
+    72 degrees and its translated copy) are joined once a fit finds the turn: every
+    part's copy motion then carries the reference onto it, members of the joined
+    class included, and all pairs still get their rotation."""
+    from partgraph.relations.detect import detect_from_geometry
+    from partgraph.relations.features import prepare_siblings
+
+    bracket = _bracket()
+    turn = axis_angle_rotation(np.array([0.0, 1.0, 0.0]), np.radians(72.0))
+    meshes = [
+        bracket,
+        _moved(bracket, np.eye(3), np.array([0.0, 0.0, 1.0])),
+        _moved(bracket, turn, np.array([2.0, 0.0, 0.0])),
+        _moved(bracket, turn, np.array([2.0, 0.0, 1.0])),
+    ]
+    parts = prepare_siblings(meshes, ["arm"] * 4)
+    assert parts[3].copy[0] is parts[2]  # a signed permutation cannot relate 0 and 2
+    edges = detect_from_geometry(parts, ["arm"] * 4, RelationConfig(types=("ROT_SYM",)))
+    assert all(p.copy[0] is parts[0] for p in parts)
+    for part in parts:
+        reference, matrix, offset = part.copy
+        moved = reference.mesh.vertices @ matrix.T + offset
+        assert cKDTree(part.mesh.vertices).query(moved)[0].max() < 1e-9
+    rotated = {(e.part_a, e.part_b) for e in edges}
+    assert {(0, 2), (0, 3), (1, 2), (1, 3)} <= rotated

@@ -105,7 +105,7 @@ def box_stage(shape: Shape) -> dict[int, np.ndarray]:
                 part.box = fit_obb(points, qhull)
                 fitted.add(hull, part.box)
             else:
-                matrix, _, box = copy
+                matrix, _, box, _ = copy
                 part.box = box_in_frame(hull, matrix @ box.rotation)
         except ValueError as exc:
             raise StageError("box", _node_name(part), str(exc), type(exc).__name__) from exc

@@ -1,5 +1,6 @@
 """Copies among point sets and meshes: is one another moved by a translation and a
-signed axis permutation (a mirror, or a quarter or half turn about the world axes)?
+signed axis permutation (a mirror, or a quarter or half turn about the world axes),
+or by a given motion?
 
 Furniture repeats parts: four legs, rows of slats, left and right arms mirrored
 through the x = 0 plane. Two stages use that:
@@ -8,14 +9,15 @@ through the x = 0 plane. Two stages use that:
   the box stage fits each distinct hull once (:class:`CopyIndex` over hull
   vertices) and copies get congruent boxes, not the boxes of two searches;
 * symmetry: between copies of one part, a candidate motion pulled back onto the
-  original has the same fitting error, measured once
-  (:func:`partgraph.relations.features.link_copies`, whose copies must also have
-  corresponding triangles, :func:`mesh_copy_transform`).
+  original has the same fitting error up to the copies' mismatch, measured once
+  (:func:`partgraph.relations.features.prepare_siblings`; copies must also have
+  corresponding triangles; :func:`moved_copy_mismatch` checks a motion a symmetry
+  fit found, e.g. a turn by 72 degrees).
 
-Only the 48 signed permutations are tried, and the sorted coordinate columns rule
-out most of them before any point is matched. The test is strict: both sets,
-centred on their means, match point for point within ``tolerance`` times their
-size.
+Only the 48 signed permutations are searched, and the sorted coordinate columns
+rule out most of them before any point is matched. Both sets, centred on their
+means, must match point for point within ``COPY_TOLERANCE`` times their size (the
+rounding of OBJ coordinates); callers get the actual mismatch.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ from scipy.spatial import cKDTree
 from partgraph.geometry.rotation import signed_permutations
 from partgraph.hierarchy import PartMesh
 
-COPY_TOLERANCE = 1e-9
-"""Largest vertex mismatch of a copy, relative to the set's largest extent."""
+COPY_TOLERANCE = 1e-5
+"""Largest vertex mismatch of a copy (centred coordinates), relative to the set's largest
+extent: OBJ files hold about 6 decimals, so copies differ by their rounding (5e-7
+shape units, 1e-5 of a part 5 cm long)."""
 
 _SIGNED, _ = signed_permutations()
 # The identity first: translated copies are the most common and cost one comparison.
@@ -72,17 +76,29 @@ def copy_transform(
     return None if found is None else found[0]
 
 
-def mesh_copy_transform(
-    source: PartMesh, target: PartMesh, tolerance: float = COPY_TOLERANCE
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(P (3, 3), t (3,)) with ``target`` the surface of ``source`` moved by
-    ``x -> P x + t``: the vertices match as in :func:`copy_transform` and the
-    triangles correspond through that matching. None otherwise. Then every
-    point of one surface lies within ``tolerance`` x its extent of the other."""
-    index = CopyIndex(tolerance)
-    index.add(source.vertices, None, source.faces)
-    found = index.find(target.vertices, target.faces)
-    return None if found is None else found[:2]
+def moved_copy_mismatch(
+    source: PartMesh,
+    target: PartMesh,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+    tolerance: float = COPY_TOLERANCE,
+) -> float | None:
+    """The largest vertex mismatch (shape units) when ``x -> M x + t`` carries
+    ``source``'s surface onto ``target``'s: the moved vertices match the target's one
+    to one within ``tolerance`` x the source's largest extent, and the triangles
+    correspond through that matching (any motion, not only the signed permutations
+    :class:`CopyIndex` tries); None otherwise."""
+    if source.vertices.shape != target.vertices.shape or len(source.faces) != len(target.faces):
+        return None
+    query = _Entry(np.asarray(target.vertices, dtype=np.float64), None, target.faces)
+    moved = source.vertices @ np.asarray(matrix).T + np.asarray(translation) - query.mean
+    limit = tolerance * max(float(np.ptp(source.vertices, axis=0).max()), 1e-300)
+    found = _correspondence(moved, query, limit)
+    if found is None or not np.array_equal(
+        _face_set(found[0][source.faces]), _face_set(target.faces)
+    ):
+        return None
+    return found[1]
 
 
 def _face_set(faces: np.ndarray) -> np.ndarray:
@@ -91,18 +107,21 @@ def _face_set(faces: np.ndarray) -> np.ndarray:
     return rows[np.lexsort(rows.T[::-1])]
 
 
-def _match(entry: _Entry, query: _Entry, tolerance: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """(P, index): P as in :func:`copy_transform` taking ``entry`` onto ``query``, and
-    for each entry point the row of ``query`` it lands on; None when no signed
-    permutation matches."""
+def _match(
+    entry: _Entry, query: _Entry, tolerance: float
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(P, index, mismatch): P as in :func:`copy_transform` taking ``entry`` onto
+    ``query``, for each entry point the row of ``query`` it lands on, and the largest
+    distance between matched points; None when no signed permutation matches."""
     if query.centred.shape != entry.centred.shape or len(query.centred) == 0:
         return None
     limit = tolerance * max(entry.scale, 1e-300)
     # Distances to the mean do not change under any of the candidate motions.
     if np.abs(query.radii - entry.radii).max() > limit:
         return None
-    if np.abs(query.centred - entry.centred).max() <= limit:
-        return np.eye(3), np.arange(len(query.centred))  # translated, in the same order
+    in_order = float(np.abs(query.centred - entry.centred).max())
+    if in_order <= limit:  # translated, vertices in the same order
+        return np.eye(3), np.arange(len(query.centred)), in_order
     # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
     same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
@@ -112,35 +131,40 @@ def _match(entry: _Entry, query: _Entry, tolerance: float) -> tuple[np.ndarray, 
         rows, cols = np.nonzero(matrix)
         if not all(can[matrix[i, j]][i, j] for i, j in zip(rows, cols, strict=True)):
             continue
-        index = _correspondence(entry.centred @ matrix.T, query, limit)
-        if index is not None:
-            return matrix.copy(), index
+        found = _correspondence(entry.centred @ matrix.T, query, limit)
+        if found is not None:
+            return matrix.copy(), *found
     return None
 
 
-def _correspondence(moved: np.ndarray, query: _Entry, limit: float) -> np.ndarray | None:
-    """For each moved point (H, 3) the row of ``query`` within ``limit`` of it, when the
-    two sets match one to one; else None. Both sorted lexicographically first (exact
-    copies line up), then, when rounding reorders ties, nearest neighbours both ways."""
+def _correspondence(
+    moved: np.ndarray, query: _Entry, limit: float
+) -> tuple[np.ndarray, float] | None:
+    """(index, mismatch): for each moved point (H, 3) the row of ``query`` within
+    ``limit`` of it, and the largest such distance, when the two sets match one to
+    one; else None. Both sorted lexicographically first (copies usually line up),
+    then, when rounding reorders ties, nearest neighbours both ways."""
     order = np.lexsort(moved.T[::-1])
-    if np.abs(moved[order] - query.centred[query.order]).max() <= limit:
+    gaps = np.abs(moved[order] - query.centred[query.order])
+    if gaps.max() <= limit:
         index = np.empty(len(moved), dtype=np.int64)
         index[order] = query.order
-        return index
+        return index, float(np.linalg.norm(gaps, axis=1).max())
     gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
     if gap.max() > limit:
         return None
     # Both ways, so near-duplicate vertices cannot hide an unmatched one.
     if cKDTree(moved).query(query.centred, distance_upper_bound=2 * limit)[0].max() > limit:
         return None
-    return index
+    return index, float(gap.max())
 
 
 class CopyIndex:
     """Point sets (or meshes) seen so far, each with a value (e.g. its fitted box),
-    looked up by copy: :meth:`find` returns (P, t, value) of the first registered
-    set that the query is a copy of (``query = P registered + t``, see
-    :func:`copy_transform`; with faces, the triangles must correspond too), or None."""
+    looked up by copy: :meth:`find` returns (P, t, value, mismatch) of the first
+    registered set that the query is a copy of (``query = P registered + t``, see
+    :func:`copy_transform`; with faces, the triangles must correspond too; mismatch:
+    the largest distance between matched centred points, shape units), or None."""
 
     def __init__(self, tolerance: float = COPY_TOLERANCE) -> None:
         self.tolerance = tolerance
@@ -159,12 +183,12 @@ class CopyIndex:
             found = _match(entry, query, self.tolerance)
             if found is None:
                 continue
-            matrix, index = found
+            matrix, index, mismatch = found
             if faces is not None and not np.array_equal(
                 _face_set(index[entry.faces]), _face_set(faces)
             ):
                 continue
-            return matrix, query.mean - matrix @ entry.mean, entry.value
+            return matrix, query.mean - matrix @ entry.mean, entry.value, mismatch
         return None
 
 

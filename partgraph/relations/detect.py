@@ -33,10 +33,17 @@ from partgraph.relations.adjacency import adjacency_distance
 from partgraph.relations.features import (
     PartGeometry,
     SiblingError,
+    join_copies,
     pair_threshold,
     prepare_siblings,
 )
-from partgraph.relations.symmetry import FitSettings, fit_symmetry
+from partgraph.relations.symmetry import (
+    FitSettings,
+    SymmetryFit,
+    fit_symmetry,
+    fitting_error,
+    transform_from_params,
+)
 
 
 class RelationError(PartgraphError, ValueError):
@@ -103,9 +110,47 @@ def pair_relations(
         if kind not in config.types:
             continue
         fit = fit_symmetry(kind, a, b, threshold, config.fit)
+        if fit is not None and a.copy[0] is b.copy[0] and a is not b:
+            fit = _decided_on_the_pair(a, b, fit, threshold, config)
         if fit is not None and fit.error < threshold:
             found.append((kind, fit.params, fit.error))
     return found
+
+
+def _decided_on_the_pair(
+    a: PartGeometry, b: PartGeometry, fit: SymmetryFit, threshold: float, config: RelationConfig
+) -> SymmetryFit:
+    """A fit of two copies measured on their reference (``fitting_error``) holds for
+    the pair to twice their mismatch; closer than that to the threshold, the pair's
+    own dense error decides."""
+    margin = 2.0 * (a.copy_mismatch + b.copy_mismatch)
+    if abs(fit.error - threshold) > margin:
+        return fit
+    error = fitting_error(
+        a, b, fit.matrix, fit.translation, quantile=config.fit.quantile, dense=True, reuse=False
+    )
+    return SymmetryFit(fit.type, fit.matrix, fit.translation, fit.params, error)
+
+
+def _join_exact_copies(
+    parts: list[PartGeometry | None],
+    i: int,
+    j: int,
+    found: list[tuple[str, tuple[float, ...], float]],
+    config: RelationConfig,
+) -> None:
+    """After the first pair of two copy classes, join them when a symmetry found has
+    no error to speak of and carries one surface exactly onto the other
+    (:func:`~partgraph.relations.features.join_copies`): the later pairs of the two
+    classes then reuse each other's measurements."""
+    a, b = parts[i], parts[j]
+    if a.copy[0] is b.copy[0]:
+        return
+    limit = 1e-3 * pair_threshold(a, b, config.sym_ratio)
+    for kind, params, dist in found:
+        if kind != "ADJ" and dist <= limit:
+            if join_copies(parts, a, b, *transform_from_params(kind, params)):
+                return
 
 
 def detect_from_geometry(
@@ -118,8 +163,9 @@ def detect_from_geometry(
             if parts[i] is None or parts[j] is None:
                 continue
             symmetric = not config.same_label_only or labels[i] == labels[j]
-            for kind, params, dist in pair_relations(parts[i], parts[j], symmetric, config):
-                edges.append(Edge(i, j, kind, params, dist))
+            found = pair_relations(parts[i], parts[j], symmetric, config)
+            edges.extend(Edge(i, j, kind, params, dist) for kind, params, dist in found)
+            _join_exact_copies(parts, i, j, found, config)
     order = {t: k for k, t in enumerate(EDGE_TYPES)}
     return sorted(edges, key=lambda e: (e.part_a, e.part_b, order[e.type]))
 

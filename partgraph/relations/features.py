@@ -19,7 +19,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from partgraph.geometry.congruence import CopyIndex
+from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
 from partgraph.geometry.distance import bounding_sphere, faces_near_box, mesh_bvh
 from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import (
@@ -105,6 +105,10 @@ class PartGeometry:
     copy: tuple[PartGeometry, np.ndarray, np.ndarray]
     """(reference, P, t): this part's surface is the reference's moved by ``x -> P x + t``
     (:func:`prepare_siblings`); a part that is no copy is its own reference."""
+
+    copy_mismatch: float = 0.0
+    """How far (shape units) this copy's vertices lie from the reference's moved: the
+    errors it shares with its reference's other copies hold to twice that."""
 
     @property
     def is_copy(self) -> bool:
@@ -245,8 +249,9 @@ def prepare_siblings(
                 part = PartGeometry(cleaned, samples, seed, box, hull)
                 index.add(cleaned.vertices, part, cleaned.faces)
             else:
-                matrix, offset, reference = found
+                matrix, offset, reference, mismatch = found
                 part = PartGeometry(cleaned, samples, seed, box, hull, (reference, matrix, offset))
+                part.copy_mismatch = mismatch
         except ValueError as exc:
             raise SiblingError(k, exc) from exc
         parts.append(part)
@@ -259,6 +264,38 @@ class SiblingError(ValueError):
     def __init__(self, index: int, cause: Exception) -> None:
         super().__init__(str(cause))
         self.index = index
+
+
+def join_copies(
+    parts: Sequence[PartGeometry | None],
+    source: PartGeometry,
+    target: PartGeometry,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+) -> bool:
+    """Make ``target`` and every copy of it copies of ``source``'s reference when
+    ``x -> M x + t`` carries source's surface onto target's (vertex for vertex within
+    ``COPY_TOLERANCE``, triangles corresponding): a motion that
+    :func:`prepare_siblings`' signed permutations do not cover (a turn by 72
+    degrees), found by a symmetry fit. ``parts``: the siblings, whose links are
+    updated. Returns whether it joined them."""
+    reference, p_source, t_source = source.copy
+    old = target.copy[0]
+    if old is reference or target.is_copy:
+        return False
+    gap = moved_copy_mismatch(source.mesh, target.mesh, matrix, translation)
+    if gap is None:
+        return False
+    # target = C_new(reference) with C_new = (M, t) o C_source; a copy m = C_m(target)
+    # of it becomes C_m o C_new of the reference.
+    p_new, t_new = matrix @ p_source, matrix @ t_source + translation
+    mismatch = source.copy_mismatch + gap
+    for part in parts:
+        if part is not None and part.copy[0] is old:
+            _, p_part, t_part = part.copy
+            part.copy = (reference, p_part @ p_new, p_part @ t_new + t_part)
+            part.copy_mismatch += mismatch
+    return True
 
 
 def pair_threshold(a: PartGeometry, b: PartGeometry, ratio: float = 0.05) -> float:

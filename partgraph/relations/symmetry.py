@@ -225,6 +225,7 @@ def fitting_error(
     quantile: float = 1.0,
     stop_above: float = np.inf,
     dense: bool = False,
+    reuse: bool = True,
 ) -> float:
     """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
 
@@ -236,9 +237,10 @@ def fitting_error(
     Between two copies of one reference part (``PartGeometry.copy``) the motion is
     pulled back onto the reference, ``G = C_b^-1 (M, t) C_a``, and the error of G
     from the reference onto itself is measured once and reused: the two surfaces
-    are the reference's moved, so both errors bound the same distance.
+    are the reference's moved, so the two errors differ by at most twice the copies'
+    mismatch (``PartGeometry.copy_mismatch``). ``reuse=False`` measures on a and b.
     """
-    pulled = _pulled_back(a, b, matrix, translation)
+    pulled = _pulled_back(a, b, matrix, translation) if reuse else None
     if pulled is None:
         return _measured_error(a, b, matrix, translation, points, quantile, stop_above, dense)
     reference, g_matrix, g_translation = pulled
