@@ -306,3 +306,22 @@ def test_copies_joined_through_a_fitted_turn_keep_exact_copy_motions():
         assert cKDTree(part.mesh.vertices).query(moved)[0].max() < 1e-9
     rotated = {(e.part_a, e.part_b) for e in edges}
     assert {(0, 2), (0, 3), (1, 2), (1, 3)} <= rotated
+
+
+def test_pairs_of_copies_in_the_same_relative_position_share_one_fit(monkeypatch):
+    """Five evenly spaced copies: ten pairs but four spacings, so four searches; every
+    pair still gets its own translation."""
+    import partgraph.relations.symmetry as symmetry
+
+    bracket = _bracket()
+    row = [_moved(bracket, np.eye(3), np.array([0.0, 0.0, 0.5 * k])) for k in range(5)]
+    calls = []
+    search = symmetry.fit_symmetry
+    monkeypatch.setattr(
+        symmetry, "fit_symmetry", lambda *args, **kw: calls.append(1) or search(*args, **kw)
+    )
+    edges = detect_sibling_relations(row, ["slat"] * 5, RelationConfig(types=("TRANS_SYM",)))
+    assert len(calls) == 4
+    assert len(edges) == 10
+    for e in edges:
+        np.testing.assert_allclose(e.params, [0.0, 0.0, 0.5 * (e.part_b - e.part_a)], atol=1e-9)

@@ -40,7 +40,7 @@ from partgraph.relations.features import (
 from partgraph.relations.symmetry import (
     FitSettings,
     SymmetryFit,
-    fit_symmetry,
+    fit_copies,
     fitting_error,
     transform_from_params,
 )
@@ -109,7 +109,7 @@ def pair_relations(
     for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first
         if kind not in config.types:
             continue
-        fit = fit_symmetry(kind, a, b, threshold, config.fit)
+        fit = fit_copies(kind, a, b, threshold, config.fit)
         if fit is not None and a.copy[0] is b.copy[0] and a is not b:
             fit = _decided_on_the_pair(a, b, fit, threshold, config)
         if fit is not None and fit.error < threshold:

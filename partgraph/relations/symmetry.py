@@ -498,6 +498,47 @@ def _candidates_for(
         yield pool[i][0], pool[i][1], float(scores[i])
 
 
+def fit_copies(
+    kind: str,
+    a: PartGeometry,
+    b: PartGeometry,
+    threshold: float,
+    settings: FitSettings | None = None,
+) -> SymmetryFit | None:
+    """:func:`fit_symmetry` for two copies of one reference, shared between pairs in the
+    same relative position: with a = C_a(r) and b = C_b(r), pairs with equal
+    ``C_a^-1 C_b`` differ by one motion D (a' = D a, b' = D b), so ``D S D^-1`` fits
+    a' onto b' as S fits a onto b, of the same type and with the same error. Rows of
+    slats or a grid of legs then fit each spacing once, not each pair."""
+    reference, p_a, t_a = a.copy
+    if b.copy[0] is not reference:
+        return fit_symmetry(kind, a, b, threshold, settings)
+    _, p_b, t_b = b.copy
+    relative = (p_a.T @ p_b, p_a.T @ (t_b - t_a))  # C_a^-1 C_b
+    key = ("fit", kind, _motion_key(reference, *relative), round(threshold / reference.radius, 9))
+    memo = reference.motion_memo
+    if key not in memo:
+        fit = fit_symmetry(kind, a, b, threshold, settings)
+        # Stored in the reference's frame: C_a^-1 S C_a.
+        memo[key] = (
+            None
+            if fit is None
+            else (
+                p_a.T @ fit.matrix @ p_a,
+                p_a.T @ (fit.matrix @ t_a + fit.translation - t_a),
+                fit.error,
+            )
+        )
+        return fit
+    if memo[key] is None:
+        return None
+    g_matrix, g_translation, error = memo[key]
+    matrix = p_a @ g_matrix @ p_a.T  # C_a G C_a^-1
+    translation = p_a @ g_translation + t_a - matrix @ t_a
+    params = symmetry_params(kind, matrix, translation, a, b)
+    return SymmetryFit(kind, matrix, translation, params, error)
+
+
 def fit_symmetry(
     kind: str,
     a: PartGeometry,
