@@ -65,6 +65,7 @@ def build_run(args, tmp: Path) -> tuple[Path, Path]:
         dataset=str(root), category="Chair", out=str(tmp / "run"), epochs=args.epochs,
         batch_size=16, lr=args.train_lr, lr_decay_every=max(1, args.epochs // 2), device="cpu",
         model=ModelConfig(feature=size, hidden=size, latent=size), clean_subset=False,
+        weights={"kl": args.kl},
     )  # fmt: skip
     began = time.perf_counter()
     train(cfg, progress=False, log=lambda _: None)
@@ -92,6 +93,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=150)
     parser.add_argument("--feature", type=int, default=256, help="VAE feature/latent size")
     parser.add_argument("--train-lr", type=float, default=2e-3)
+    parser.add_argument("--kl", type=float, default=0.05, help="the VAE's KL weight")
     parser.add_argument("--run", default=None, help="a trained run instead of training one")
     parser.add_argument("--dataset", default=None, help="the --run's dataset root")
     parser.add_argument(

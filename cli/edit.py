@@ -85,7 +85,7 @@ def group_edits(tokens: list[tuple[str, str]]):
 @click.option("--seed", default=_DEFAULTS.seed, show_default=True)
 @click.option("--allow-structure-change", is_flag=True,
               help="Take the best code even if its hierarchy differs from the reconstruction's"
-                   " (default: the best that keeps the tree, labels and edges).")  # fmt: skip
+                   " (default: the best that keeps the tree and labels; relation edges may change).")  # fmt: skip
 @click.option("--move", type=click.Choice(["edited", "all"]), default="edited", show_default=True,
               help="Point clouds: move only the edited parts' and their partners' segments,"
                    " or every segment by its box's change.")  # fmt: skip
@@ -142,9 +142,11 @@ def edit_command(run, input_path, parts, translate, scale, rotate, out, steps, l
             f" -> {e['chamfer_after']:.2e} ({'reached' if e['reached'] else 'not reached'}),"
             f" {followed}/{len(partners)} symmetric partners followed"
         )
-    sc = report["consistency"]
+    sc, structure = report["consistency"], report["structure"]
+    edges = len(structure["edges_added"]), len(structure["edges_removed"])
     click.echo(
-        f"  structure {'kept' if report['structure']['kept'] else 'changed'};"
+        f"  structure {'kept' if structure['kept'] else 'changed'}"
+        f" (edges +{edges[0]} -{edges[1]});"
         f" ||z - z*|| = {report['latent_distance']:.3f}; L_sc (sym + adj): naive edit"
         f" {_sc(sc['naive_edit']):.2e}, edited {_sc(sc['edited']):.2e} -> {out}"
     )

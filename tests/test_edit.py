@@ -3,6 +3,7 @@ optimisation, the report, point-cloud editing and the command (tiny models)."""
 
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -17,7 +18,8 @@ from cli.main import cli
 from partgraph.io.structurenet import shape_to_json, write_shape_json
 from partgraph_model.applications.abstraction_clouds import box_cloud
 from partgraph_model.applications.edit.cloud import moving_leaves
-from partgraph_model.applications.edit.tree import decode_layout, trace_layout
+from partgraph_model.applications.edit.structure import structure_change
+from partgraph_model.applications.edit.tree import decode_layout, same_signature, trace_layout
 from partgraph_model.edit import (
     EditError,
     EditSettings,
@@ -138,6 +140,32 @@ def test_the_optimisation_lowers_the_objective_and_moves_the_box(model, grown):
     assert edit["chamfer_after"] < 0.97 * edit["chamfer_before"]
     assert report["latent_distance"] > 0
     assert report["structure"]["kept"]
+
+
+def test_structure_kept_means_the_tree_and_labels_not_the_relation_edges(model):
+    """An iterate is kept when the decoder gives the reconstruction's tree and labels;
+    a relation edge that flips (near the classifier's threshold) does not reject it."""
+    z = torch.randn(1, model.config.latent, generator=torch.Generator().manual_seed(5))
+    (before,) = model.decode(z)
+    layout = trace_layout(model, z, before)
+
+    def signature_and_shape(change):
+        changed = copy.deepcopy(model)
+        with torch.no_grad():
+            change(changed.child_decoder)
+        (shape,) = changed.decode(z)
+        return decode_layout(changed, z, layout)[1], shape
+
+    no_edge, unrelated = signature_and_shape(lambda g: g.edge_exists.bias.fill_(-5.0))
+    assert same_signature(no_edge, decode_layout(model, z, layout)[1])
+    change = structure_change(before, unrelated)
+    assert change["kept"] and not change["edges_kept"]
+    assert [e[0] for e in change["edges_removed"]] == ["REF_SYM"]
+
+    back = model.semantics.index("chair/chair_back")
+    relabelled, shape = signature_and_shape(lambda g: g.label.bias.__setitem__(back, 10.0))
+    assert not same_signature(relabelled, decode_layout(model, z, layout)[1])
+    assert not structure_change(before, shape)["kept"]
 
 
 def test_zero_edit_returns_the_reconstruction(model):

@@ -22,11 +22,14 @@ would move parts nobody edited). So a zero edit has a zero objective with zero g
 at z*, and returns the reconstruction exactly.
 
 The result is the iterate with the lowest objective (Adam may overshoot) among those
-whose decoded hierarchy keeps the reconstruction's structure (tree, labels, edges:
-the decoder's discrete choices along the slot paths are those at z*, the signature of
-:func:`.tree.decode_layout`, checked at no extra cost every step), so the edited box
-is the same node of the same tree; ``keep_structure=False`` takes the best iterate
-whatever it decodes to.
+whose decoded hierarchy keeps the reconstruction's structure, its tree and labels (the
+decoder's existence, label and leaf choices along the slot paths are those at z*, the
+signature of :func:`.tree.decode_layout`, checked at no extra cost every step), so the
+edited box is the same node of the same tree; ``keep_structure=False`` takes the best
+iterate whatever it decodes to. The decoder's relation edges may change (the report
+lists those added and removed): the reconstruction's relations are held by ``L_sc``
+instead, which measures how far they still hold rather than whether a classifier
+still fires.
 
 Deterministic: z starts at z* and Adam draws nothing; ``seed`` seeds torch anyway, and
 the run is made with torch's deterministic kernels.
@@ -71,7 +74,12 @@ class EditSettings:
     """Optimisation settings: Adam ``steps`` at learning rate ``lr`` on the code, the
     weights of the three terms (module docstring), and the torch ``seed``;
     ``keep_structure``: the result is the best iterate whose decoded hierarchy has the
-    reconstruction's tree, labels and edges (else the best iterate, whatever it decodes).
+    reconstruction's tree and labels (else the best iterate, whatever it decodes).
+    Relation edges are not required to stay: on the fixtures model of ``bench/edit.py``
+    some edge logits sit so near the threshold that an edge flips within 1-3 steps of z*
+    in most edits (symmetry and adjacency edges alike), which rejected every later
+    iterate and left the result near the start; the reconstruction's relations are
+    kept by the ``L_sc`` term instead.
 
     Why these defaults: Adam moves every code coordinate by about ``lr`` a step, so a
     256-d code moves about 0.16 a step at 0.01 (0.05 overshot on the fixtures model and

@@ -17,9 +17,10 @@ def _edge_keys(shape: Shape, by_id: bool) -> Counter:
 
 
 def structure_change(before: Shape, after: Shape) -> dict[str, object]:
-    """Whether ``after`` has ``before``'s tree (same labels and child counts in
-    preorder) and edges; leaf counts, labels and edges added / removed (by node ids when
-    the trees agree, else by label paths)."""
+    """Whether ``after`` kept ``before``'s structure (``kept``: its tree, the same
+    labels and child counts in preorder) and its relation edges (``edges_kept``); leaf
+    counts, labels and edges added / removed (by node ids when the trees agree, else by
+    label paths)."""
 
     def tree(shape: Shape) -> list[tuple[str, int]]:
         return [(p.full_label, len(p.children)) for p in shape.parts()]
@@ -30,8 +31,9 @@ def structure_change(before: Shape, after: Shape) -> dict[str, object]:
     edges_b, edges_a = _edge_keys(before, same_tree), _edge_keys(after, same_tree)
     added, removed = edges_a - edges_b, edges_b - edges_a
     return {
-        "kept": same_tree and not added and not removed,
+        "kept": same_tree,
         "same_tree": same_tree,
+        "edges_kept": not added and not removed,
         "leaves_before": len(before.leaves()),
         "leaves_after": len(after.leaves()),
         "labels_added": sorted((labels_a - labels_b).elements()),

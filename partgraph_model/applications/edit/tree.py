@@ -109,10 +109,12 @@ def decode_layout(
 ) -> tuple[Tensor, Signature]:
     """Boxes (N, 10) of every node of ``layout`` (preorder) decoded from one code ``z``
     (1, Z), differentiable in ``z`` (and in the model's weights), and the *signature* of
-    the decoder's discrete choices along the layout: leaf or not for every node, and
-    for every child graph which slots exist, their labels and which relation edges
-    exist. Two codes with equal signatures decode (:meth:`StructureNetVAE.decode`) to
-    the same tree, labels and edges, since the decoder branches on nothing else."""
+    the decoder's discrete choices that make the tree: leaf or not for every node, and
+    for every child graph which slots exist and their labels. Two codes with equal
+    signatures decode (:meth:`StructureNetVAE.decode`) to the same tree and labels,
+    since the decoder branches on nothing else. Relation edges are not in it: they do
+    not change the tree, and edges near the classifier's threshold flip within a step
+    of z* (see :class:`~partgraph_model.applications.edit.optimise.EditSettings`)."""
     feats = model.latent_decoder(z)
     boxes, nodes = [model.geometry_decoder(feats)], [feats.new_zeros(1, dtype=torch.long)]
     signature = [model.leaf_classifier(feats) > 0]
@@ -127,12 +129,11 @@ def decode_layout(
 
 @torch.no_grad()
 def _choices(model: StructureNetVAE, graphs, level: LayoutLevel, feats: Tensor) -> Signature:
-    """The discrete outputs of one level's child graphs, as the decoder takes them."""
+    """The tree-making outputs of one level's child graphs, as the decoder takes them:
+    which slots exist, their labels, and which of the children are leaves."""
     exists = graphs.exists_logits > 0
     label = graphs.label_logits.masked_fill(~level.valid[:, None, :], float("-inf")).argmax(-1)
-    pair = exists[:, :, None] & exists[:, None, :]
-    edges = ((graphs.edge_logits + graphs.edge_logits.transpose(1, 2)) > 0) & pair[..., None]
-    return [exists, label.masked_fill(~exists, -1), edges, model.leaf_classifier(feats) > 0]
+    return [exists, label.masked_fill(~exists, -1), model.leaf_classifier(feats) > 0]
 
 
 def same_signature(a: Signature, b: Signature) -> bool:
