@@ -85,7 +85,8 @@ def group_edits(tokens: list[tuple[str, str]]):
 @click.option("--seed", default=_DEFAULTS.seed, show_default=True)
 @click.option("--allow-structure-change", is_flag=True,
               help="Take the best code even if its hierarchy differs from the reconstruction's"
-                   " (default: the best that keeps the tree and labels; relation edges may change).")  # fmt: skip
+                   " (default: the best that keeps the tree and labels; relation edges may"
+                   " change).")  # fmt: skip
 @click.option("--move", type=click.Choice(["edited", "all"]), default="edited", show_default=True,
               help="Point clouds: move only the edited parts' and their partners' segments,"
                    " or every segment by its box's change.")  # fmt: skip
