@@ -23,9 +23,16 @@ and prints, with the default settings of :class:`EditSettings`:
 * the structure-consistency residuals (symmetry + adjacency terms of L_sc, over the
   reconstruction's relations) of the naive edit (change the one box, touch nothing
   else) against the optimised edit, as the ratio of their means over all edits, and
-  of their excess over the reconstruction's own residuals (target >= 5x).
+  of their excess over the reconstruction's own residuals (target >= 5x);
+* how often the edited hierarchy kept the reconstruction's tree and labels (what the
+  optimisation requires by default) and its relation edges (reported, not required);
+* ``covered``: how often some training shape has a box of the edited label within
+  ``REACHED_TOLERANCE`` of the target. The code moves on the data's manifold, so an
+  edit the data never shows (a rotated arm, a seat wider than any) cannot be reached
+  whatever the optimisation does.
 
-    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 8] [--work DIR]
+    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--feature 256] [--kl 0.05]
+        [--shapes 8] [--work DIR]
 
 About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 3-4 to edit
 (``--work DIR`` keeps the trained run for the next time; ``--splits train`` edits shapes
@@ -39,6 +46,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 EDITS = {
     "lengthen legs": dict(selector="leg[0]", scale=(1.0, 1.25, 1.0)),
@@ -80,6 +89,28 @@ def split_shapes(root: Path, model, splits: tuple[str, ...]):
     for split in splits:
         shapes += load_shapes(root, "Chair", split, model.semantics, clean=False)
     return shapes
+
+
+def label_boxes(shapes) -> dict[str, np.ndarray]:
+    """The boxes (M, 10) of every part label over ``shapes``."""
+    boxes: dict[str, list] = {}
+    for shape in shapes:
+        for part in shape.parts():
+            boxes.setdefault(part.full_label, []).append(part.box.to_quat10())
+    return {label: np.stack(b) for label, b in boxes.items()}
+
+
+def covered(model, result, train_boxes: dict[str, np.ndarray]) -> list[bool]:
+    """Per edit of ``result``: whether some training shape has a box of the edited
+    label within ``REACHED_TOLERANCE`` of the target (the data shows such a part)."""
+    from partgraph_model.applications.edit.report import REACHED_TOLERANCE, box_chamfer
+
+    out = []
+    for t in result.targets:
+        boxes = train_boxes.get(t.label, np.zeros((0, 10)))
+        goal = np.tile(t.target.to_quat10(), (len(boxes), 1))
+        out.append(bool(len(boxes)) and box_chamfer(boxes, goal, model).min() < REACHED_TOLERANCE)
+    return out
 
 
 def mean(values) -> float:
@@ -129,6 +160,7 @@ def main() -> None:
         splits = tuple(args.splits.split(","))
         shapes = split_shapes(root, model, splits)[: args.shapes]
         recons = reconstruct_shapes(model, shapes)
+        train_boxes = label_boxes(split_shapes(root, model, ("train",)))
         rows: dict[str, list[dict]] = {name: [] for name in EDITS}
         times = []
         for shape in shapes:
@@ -139,7 +171,9 @@ def main() -> None:
                     times.append(time.perf_counter() - began)
                 except EditError:
                     continue  # the reconstruction has no such part
-                rows[name].append(edit_report(model, result))
+                rows[name].append(
+                    {**edit_report(model, result), "covered": covered(model, result, train_boxes)}
+                )
 
         sizes = [len(r.parts()) for r in recons]
         pick = min(range(len(shapes)), key=lambda i: abs(sizes[i] - 30))
@@ -159,6 +193,7 @@ def main() -> None:
     header = (
         f"{'edit':<15}{'n':>4}{'reached':>9}{'closed':>8}{'partners':>10}{'followed':>10}"
         f"{'naive L_sc':>12}{'edited L_sc':>13}{'recon L_sc':>12}{'ratio':>8}{'excess x':>10}"
+        f"{'tree kept':>11}{'edges kept':>12}{'covered':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -190,9 +225,12 @@ def table_row(name: str, group: list[dict]) -> str:
     excess_edit = mean(max(_sc(r, "edited") - _sc(r, "reconstruction"), 0) for r in group)
     ratio = naive / edited if edited > 0 else float("inf")
     excess = excess_naive / excess_edit if excess_edit > 0 else float("inf")
+    tree, edges = (mean(r["structure"][k] for r in group) for k in ("kept", "edges_kept"))
+    cover = mean(c for r in group for c in r["covered"])
     return (
         f"{name:<15}{len(group):>4}{reached:>9.0%}{closed:>8.0%}{len(partners):>10}{followed:>10.0%}"
         f"{naive:>12.2e}{edited:>13.2e}{recon:>12.2e}{ratio:>8.1f}{excess:>10.1f}"
+        f"{tree:>11.0%}{edges:>12.0%}{cover:>9.0%}"
     )
 
 
