@@ -34,9 +34,13 @@ and prints, with the default settings of :class:`EditSettings`:
     .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--feature 256] [--kl 0.05]
         [--shapes 8] [--work DIR]
 
-About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 3-4 to edit
+About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 2-4 to edit
 (``--work DIR`` keeps the trained run for the next time; ``--splits train`` edits shapes
-the model was trained on).
+the model was trained on). A larger data set with a weaker KL term,
+``--chairs 120 --feature 128 --kl 0.005 --epochs 250``, takes about 17 minutes (3 to
+build, 13 to train); it closed 29% of the gap against the default model's 33% (seat
+11% against 2%, back 68% against 75%). Neither reaches the fixed edits' targets: they
+are mostly outside what the fixture chairs show (the ``covered`` column).
 """
 
 from __future__ import annotations
