@@ -23,13 +23,24 @@ and prints, with the default settings of :class:`EditSettings`:
 * the structure-consistency residuals (symmetry + adjacency terms of L_sc, over the
   reconstruction's relations) of the naive edit (change the one box, touch nothing
   else) against the optimised edit, as the ratio of their means over all edits, and
-  of their excess over the reconstruction's own residuals (target >= 5x).
+  of their excess over the reconstruction's own residuals (target >= 5x);
+* how often the edited hierarchy kept the reconstruction's tree and labels (what the
+  optimisation requires by default) and its relation edges (reported, not required);
+* ``covered``: how often some training shape has a box of the edited label within
+  ``REACHED_TOLERANCE`` of the target. The code moves on the data's manifold, so an
+  edit the data never shows (a rotated arm, a seat wider than any) cannot be reached
+  whatever the optimisation does.
 
-    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--shapes 8] [--work DIR]
+    .venv/bin/python bench/edit.py [--chairs 48] [--epochs 150] [--feature 256] [--kl 0.05]
+        [--shapes 8] [--work DIR]
 
-About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 3-4 to edit
+About 12 minutes on a shared 2-core machine: 1-2 to build, 8 to train, 2-4 to edit
 (``--work DIR`` keeps the trained run for the next time; ``--splits train`` edits shapes
-the model was trained on).
+the model was trained on). A larger data set with a weaker KL term,
+``--chairs 120 --feature 128 --kl 0.005 --epochs 250``, takes about 17 minutes (3 to
+build, 13 to train); it closed 29% of the gap against the default model's 33% (seat
+11% against 2%, back 68% against 75%). Neither reaches the fixed edits' targets: they
+are mostly outside what the fixture chairs show (the ``covered`` column).
 """
 
 from __future__ import annotations
@@ -39,6 +50,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 EDITS = {
     "lengthen legs": dict(selector="leg[0]", scale=(1.0, 1.25, 1.0)),
@@ -65,6 +78,7 @@ def build_run(args, tmp: Path) -> tuple[Path, Path]:
         dataset=str(root), category="Chair", out=str(tmp / "run"), epochs=args.epochs,
         batch_size=16, lr=args.train_lr, lr_decay_every=max(1, args.epochs // 2), device="cpu",
         model=ModelConfig(feature=size, hidden=size, latent=size), clean_subset=False,
+        weights={"kl": args.kl},
     )  # fmt: skip
     began = time.perf_counter()
     train(cfg, progress=False, log=lambda _: None)
@@ -81,6 +95,28 @@ def split_shapes(root: Path, model, splits: tuple[str, ...]):
     return shapes
 
 
+def label_boxes(shapes) -> dict[str, np.ndarray]:
+    """The boxes (M, 10) of every part label over ``shapes``."""
+    boxes: dict[str, list] = {}
+    for shape in shapes:
+        for part in shape.parts():
+            boxes.setdefault(part.full_label, []).append(part.box.to_quat10())
+    return {label: np.stack(b) for label, b in boxes.items()}
+
+
+def covered(model, result, train_boxes: dict[str, np.ndarray]) -> list[bool]:
+    """Per edit of ``result``: whether some training shape has a box of the edited
+    label within ``REACHED_TOLERANCE`` of the target (the data shows such a part)."""
+    from partgraph_model.applications.edit.report import REACHED_TOLERANCE, box_chamfer
+
+    out = []
+    for t in result.targets:
+        boxes = train_boxes.get(t.label, np.zeros((0, 10)))
+        goal = np.tile(t.target.to_quat10(), (len(boxes), 1))
+        out.append(bool(len(boxes)) and box_chamfer(boxes, goal, model).min() < REACHED_TOLERANCE)
+    return out
+
+
 def mean(values) -> float:
     values = list(values)
     return statistics.fmean(values) if values else float("nan")
@@ -92,6 +128,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=150)
     parser.add_argument("--feature", type=int, default=256, help="VAE feature/latent size")
     parser.add_argument("--train-lr", type=float, default=2e-3)
+    parser.add_argument("--kl", type=float, default=0.05, help="the VAE's KL weight")
     parser.add_argument("--run", default=None, help="a trained run instead of training one")
     parser.add_argument("--dataset", default=None, help="the --run's dataset root")
     parser.add_argument(
@@ -127,6 +164,7 @@ def main() -> None:
         splits = tuple(args.splits.split(","))
         shapes = split_shapes(root, model, splits)[: args.shapes]
         recons = reconstruct_shapes(model, shapes)
+        train_boxes = label_boxes(split_shapes(root, model, ("train",)))
         rows: dict[str, list[dict]] = {name: [] for name in EDITS}
         times = []
         for shape in shapes:
@@ -137,7 +175,9 @@ def main() -> None:
                     times.append(time.perf_counter() - began)
                 except EditError:
                     continue  # the reconstruction has no such part
-                rows[name].append(edit_report(model, result))
+                rows[name].append(
+                    {**edit_report(model, result), "covered": covered(model, result, train_boxes)}
+                )
 
         sizes = [len(r.parts()) for r in recons]
         pick = min(range(len(shapes)), key=lambda i: abs(sizes[i] - 30))
@@ -157,6 +197,7 @@ def main() -> None:
     header = (
         f"{'edit':<15}{'n':>4}{'reached':>9}{'closed':>8}{'partners':>10}{'followed':>10}"
         f"{'naive L_sc':>12}{'edited L_sc':>13}{'recon L_sc':>12}{'ratio':>8}{'excess x':>10}"
+        f"{'tree kept':>11}{'edges kept':>12}{'covered':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -188,9 +229,12 @@ def table_row(name: str, group: list[dict]) -> str:
     excess_edit = mean(max(_sc(r, "edited") - _sc(r, "reconstruction"), 0) for r in group)
     ratio = naive / edited if edited > 0 else float("inf")
     excess = excess_naive / excess_edit if excess_edit > 0 else float("inf")
+    tree, edges = (mean(r["structure"][k] for r in group) for k in ("kept", "edges_kept"))
+    cover = mean(c for r in group for c in r["covered"])
     return (
         f"{name:<15}{len(group):>4}{reached:>9.0%}{closed:>8.0%}{len(partners):>10}{followed:>10.0%}"
         f"{naive:>12.2e}{edited:>13.2e}{recon:>12.2e}{ratio:>8.1f}{excess:>10.1f}"
+        f"{tree:>11.0%}{edges:>12.0%}{cover:>9.0%}"
     )
 
 
