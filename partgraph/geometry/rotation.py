@@ -216,9 +216,11 @@ def matrix_to_axis_angle(rotation: np.ndarray) -> tuple[np.ndarray, float]:
         return w / (2.0 * sin), angle
     if cos > 0:
         return np.array([0.0, 0.0, 1.0]), 0.0
-    # Angle ~pi: R + I = 2 u u^T, so the axis is its dominant eigenvector.
-    values, vectors = np.linalg.eigh((rotation + np.eye(3)) / 2.0)
-    axis = vectors[:, np.argmax(values)]
+    # Angle ~pi: the symmetric part is cos I + (1 - cos) u u^T, so every column of
+    # sym - cos I is a multiple of u; the longest is the best conditioned.
+    outer = (rotation + rotation.T) / 2.0 - cos * np.eye(3)
+    column = outer[:, int(np.argmax(np.einsum("ij,ij->j", outer, outer)))]
+    axis = column / np.linalg.norm(column)
     return (axis if axis[np.argmax(np.abs(axis))] > 0 else -axis), float(np.pi)
 
 

@@ -185,19 +185,29 @@ def symmetry_params(
         return tuple(translation.tolist())
     if kind == "REF_SYM":
         n = _mirror_normal(matrix)
-        if np.dot(n, b.centroid - a.centroid) < 0 or (
-            np.allclose(a.centroid, b.centroid) and n[np.argmax(np.abs(n))] < 0
-        ):
+        # (np.allclose's rule, written out: it is called for every reflection found.)
+        same = np.all(np.abs(a.centroid - b.centroid) <= 1e-8 + 1e-5 * np.abs(b.centroid))
+        if np.dot(n, b.centroid - a.centroid) < 0 or (same and n[np.argmax(np.abs(n))] < 0):
             n = -n
         offset = np.dot(translation, n) / 2.0  # the plane is n . x = offset
         point = mid - (np.dot(n, mid) - offset) * n
         return tuple(point.tolist()) + tuple(n.tolist())
     axis, angle = matrix_to_axis_angle(matrix)
-    # Pivot: any solution of (I - R) p = t (least squares is exact for a pure
-    # rotation), moved along the axis to the point nearest the centroids' midpoint.
-    pivot = np.linalg.lstsq(np.eye(3) - matrix, translation, rcond=None)[0]
+    # Pivot: the solution of (I - R) p = t perpendicular to the axis,
+    # p = (t + cot(angle / 2) axis x t) / 2 (t without its component along the axis),
+    # moved along the axis to the point nearest the centroids' midpoint.
+    across = translation - np.dot(translation, axis) * axis
+    cot = 1.0 / np.tan(angle / 2.0) if angle > 1e-9 else 0.0  # no turn: no pivot to find
+    pivot = 0.5 * (across + cot * _cross3(axis, across))
     pivot = pivot + np.dot(mid - pivot, axis) * axis
     return tuple(pivot.tolist()) + tuple(axis.tolist()) + (angle,)
+
+
+def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross product of two (3,) vectors (np.cross costs ~30 us a call)."""
+    return np.array(
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+    )
 
 
 def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
