@@ -119,9 +119,9 @@ def _match(
     # Distances to the mean do not change under any of the candidate motions.
     if np.abs(query.radii - entry.radii).max() > limit:
         return None
-    in_order = float(np.abs(query.centred - entry.centred).max())
-    if in_order <= limit:  # translated, vertices in the same order
-        return np.eye(3), np.arange(len(query.centred)), in_order
+    in_order = query.centred - entry.centred
+    if np.abs(in_order).max() <= limit:  # translated, vertices in the same order
+        return np.eye(3), np.arange(len(query.centred)), _largest(in_order)
     # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
     same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
@@ -149,7 +149,7 @@ def _correspondence(
     if gaps.max() <= limit:
         index = np.empty(len(moved), dtype=np.int64)
         index[order] = query.order
-        return index, float(np.linalg.norm(gaps, axis=1).max())
+        return index, _largest(gaps)
     gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
     if gap.max() > limit:
         return None
@@ -157,6 +157,11 @@ def _correspondence(
     if cKDTree(moved).query(query.centred, distance_upper_bound=2 * limit)[0].max() > limit:
         return None
     return index, float(gap.max())
+
+
+def _largest(differences: np.ndarray) -> float:
+    """The largest distance (shape units) among difference vectors (H, 3)."""
+    return float(np.sqrt(np.einsum("ij,ij->i", differences, differences).max()))
 
 
 class CopyIndex:

@@ -26,6 +26,7 @@ import numpy as np
 from partgraph.errors import PartgraphError
 from partgraph.geometry.hull import hull_points
 from partgraph.geometry.mesh import clean_mesh
+from partgraph.geometry.rotation import cross
 from partgraph.hierarchy import Box, PartMesh
 
 
@@ -199,17 +200,9 @@ def box_gap(box_a: Box, box_b: Box) -> float:
     15 separating axes (the 6 face normals and the 9 edge-direction cross products);
     0 when the boxes overlap."""
     axes_a, axes_b = np.asarray(box_a.rotation).T, np.asarray(box_b.rotation).T
-    a, b = axes_a[:, None, :], axes_b[None, :, :]  # every pair of axes, by components
-    cross = np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    ).reshape(9, 3)
-    norms = np.linalg.norm(cross, axis=1)
-    axes = np.concatenate([axes_a, axes_b, cross[norms > 1e-9] / norms[norms > 1e-9, None]])
+    pairs = cross(axes_a[:, None, :], axes_b[None, :, :]).reshape(9, 3)  # every axis pair
+    norms = np.linalg.norm(pairs, axis=1)
+    axes = np.concatenate([axes_a, axes_b, pairs[norms > 1e-9] / norms[norms > 1e-9, None]])
     half_a = np.abs(axes @ axes_a.T) @ (np.asarray(box_a.size) / 2)
     half_b = np.abs(axes @ axes_b.T) @ (np.asarray(box_b.size) / 2)
     offset = np.abs(axes @ (np.asarray(box_b.center) - np.asarray(box_a.center)))

@@ -53,6 +53,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from partgraph.geometry.rotation import (
     axis_angle_to_matrix,
+    cross,
     nearest_rotation,
     principal_axes,
     quaternion_to_matrix,
@@ -343,7 +344,7 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
             if len(vec) == 0:
                 continue
             vec = vec / np.linalg.norm(vec, axis=1)[:, None]
-            if np.any(np.linalg.norm(_cross(vec, vec[0]), axis=1) > 1e-6):
+            if np.any(np.linalg.norm(cross(vec, vec[0]), axis=1) > 1e-6):
                 return None
             dirs.append(vec[0])
         out.append(np.array(dirs).reshape(-1, 3))
@@ -377,10 +378,10 @@ def _edge_family_search(
     for _ in range(5):
         theta = center[:, None] + width * grid  # (B, G)
         na = np.cos(theta)[..., None] * p[:, None] + np.sin(theta)[..., None] * q[:, None]
-        nb = _cross(na, eb[:, None])
+        nb = cross(na, eb[:, None])
         norm = np.linalg.norm(nb, axis=-1, keepdims=True)
         nb = nb / np.where(norm > 1e-12, norm, 1.0)
-        frames = np.stack([na, nb, _cross(na, nb)], axis=-1)  # (B, G, 3, 3)
+        frames = np.stack([na, nb, cross(na, nb)], axis=-1)  # (B, G, 3, 3)
         vols = _volumes(points, frames.reshape(-1, 3, 3)).reshape(theta.shape)
         vols[(norm[..., 0] <= 1e-12)] = np.inf
         pick = np.argmin(vols, axis=1)
@@ -489,7 +490,7 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
         found = _min_rectangle(data.points, axis)
         if found is not None:
             u, area = found
-            rotations[k] = np.stack([u, _cross(axis, u), axis], axis=1)
+            rotations[k] = np.stack([u, cross(axis, u), axis], axis=1)
             volumes[k] = area * heights[k]
     return rotations, volumes
 
@@ -508,7 +509,7 @@ def _silhouette_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarra
     ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
     u = vec[ok] / length[ok, None]
     k = k[ok]
-    w = _cross(axes[k], u)
+    w = cross(axes[k], u)
     height = _spans(data.points, axes)
     area = np.empty(len(k))
     chunk = max(1, 2_000_000 // max(1, len(data.points)))
@@ -532,9 +533,9 @@ def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, fl
     """(unit side direction (3,), area) of the minimum-area rectangle of ``points``
     (h, 3) projected along the unit ``axis``; None when the projection is collinear."""
     helper = np.eye(3)[int(np.argmin(np.abs(axis)))]
-    e1 = _cross(axis, helper)
+    e1 = cross(axis, helper)
     e1 /= np.linalg.norm(e1)
-    plane = np.stack([e1, _cross(axis, e1)], axis=1)  # (3, 2)
+    plane = np.stack([e1, cross(axis, e1)], axis=1)  # (3, 2)
     flat = points @ plane
     try:
         corners = flat[ConvexHull(flat).vertices]
@@ -548,13 +549,6 @@ def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, fl
     area = _spans(corners, u2) * _spans(corners, w2)
     best = int(np.argmin(area))  # first on a tie
     return plane @ u2[best], float(area[best])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (..., 3) arrays (np.cross is slow on small arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:

@@ -177,6 +177,14 @@ def skew(vector: np.ndarray) -> np.ndarray:
     return np.array(entries).transpose(*(i + 1 for i in lead), 0).reshape(*v.shape[:-1], 3, 3)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of (..., 3) arrays that broadcast, by components (np.cross costs
+    ~30 us a call on small arrays, and the relation and box searches call it often)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def axis_angle_to_matrix(axis: np.ndarray, angle: float | np.ndarray) -> np.ndarray:
     """Rotations (..., 3, 3) by ``angle`` radians about unit ``axis`` (right-hand rule),
     Rodrigues' formula R = I + sin(a) K + (1 - cos(a)) K²; ``axis`` (..., 3) and

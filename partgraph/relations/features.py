@@ -74,8 +74,10 @@ class PartGeometry:
         box: Box | None = None,
         hull: np.ndarray | None = None,
         copy_of: tuple[PartGeometry, np.ndarray, np.ndarray] | None = None,
+        copy_mismatch: float = 0.0,
     ) -> None:
         self.mesh = mesh
+        self.copy_mismatch = copy_mismatch
         self._box = box
         self._sample_count = samples
         self._seed = seed
@@ -106,7 +108,7 @@ class PartGeometry:
     """(reference, P, t): this part's surface is the reference's moved by ``x -> P x + t``
     (:func:`prepare_siblings`); a part that is no copy is its own reference."""
 
-    copy_mismatch: float = 0.0
+    copy_mismatch: float
     """How far (shape units) this copy's vertices lie from the reference's moved: the
     errors it shares with its reference's other copies hold to twice that."""
 
@@ -250,8 +252,8 @@ def prepare_siblings(
                 index.add(cleaned.vertices, part, cleaned.faces)
             else:
                 matrix, offset, reference, mismatch = found
-                part = PartGeometry(cleaned, samples, seed, box, hull, (reference, matrix, offset))
-                part.copy_mismatch = mismatch
+                copy_of = (reference, matrix, offset)
+                part = PartGeometry(cleaned, samples, seed, box, hull, copy_of, mismatch)
         except ValueError as exc:
             raise SiblingError(k, exc) from exc
         parts.append(part)
@@ -280,8 +282,7 @@ def join_copies(
     degrees), found by a symmetry fit. ``parts``: the siblings, whose links are
     updated. Returns whether it joined them."""
     reference, p_source, t_source = source.copy
-    old = target.copy[0]
-    if old is reference or target.is_copy:
+    if target.is_copy or target is reference:  # only a class's own reference moves over
         return False
     gap = moved_copy_mismatch(source.mesh, target.mesh, matrix, translation)
     if gap is None:
@@ -291,7 +292,7 @@ def join_copies(
     p_new, t_new = matrix @ p_source, matrix @ t_source + translation
     mismatch = source.copy_mismatch + gap
     for part in parts:
-        if part is not None and part.copy[0] is old:
+        if part is not None and part.copy[0] is target:
             _, p_part, t_part = part.copy
             part.copy = (reference, p_part @ p_new, p_part @ t_new + t_part)
             part.copy_mismatch += mismatch

@@ -47,6 +47,7 @@ from partgraph.geometry.distance import point_surface_distance
 from partgraph.geometry.mesh import unique_rows
 from partgraph.geometry.rotation import (
     axis_angle_to_matrix,
+    cross,
     matrix_to_axis_angle,
     rotation_vector_to_matrix,
     signed_permutations,
@@ -198,16 +199,9 @@ def symmetry_params(
     # moved along the axis to the point nearest the centroids' midpoint.
     across = translation - np.dot(translation, axis) * axis
     cot = 1.0 / np.tan(angle / 2.0) if angle > 1e-9 else 0.0  # no turn: no pivot to find
-    pivot = 0.5 * (across + cot * _cross3(axis, across))
+    pivot = 0.5 * (across + cot * cross(axis, across))
     pivot = pivot + np.dot(mid - pivot, axis) * axis
     return tuple(pivot.tolist()) + tuple(axis.tolist()) + (angle,)
-
-
-def _cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Cross product of two (3,) vectors (np.cross costs ~30 us a call)."""
-    return np.array(
-        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
-    )
 
 
 def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
