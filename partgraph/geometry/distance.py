@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 
 import fcl
 import numpy as np
@@ -199,14 +200,34 @@ def box_gap(box_a: Box, box_b: Box) -> float:
     two surfaces inside them: the largest gap between the boxes' projections onto the
     15 separating axes (the 6 face normals and the 9 edge-direction cross products);
     0 when the boxes overlap."""
-    axes_a, axes_b = np.asarray(box_a.rotation).T, np.asarray(box_b.rotation).T
-    pairs = cross(axes_a[:, None, :], axes_b[None, :, :]).reshape(9, 3)  # every axis pair
-    norms = np.linalg.norm(pairs, axis=1)
-    axes = np.concatenate([axes_a, axes_b, pairs[norms > 1e-9] / norms[norms > 1e-9, None]])
-    half_a = np.abs(axes @ axes_a.T) @ (np.asarray(box_a.size) / 2)
-    half_b = np.abs(axes @ axes_b.T) @ (np.asarray(box_b.size) / 2)
-    offset = np.abs(axes @ (np.asarray(box_b.center) - np.asarray(box_a.center)))
-    return max(float(np.max(offset - half_a - half_b)), 0.0)
+    return float(box_gaps([box_a], [box_b])[0])
+
+
+def box_gaps(boxes_a: Sequence[Box], boxes_b: Sequence[Box]) -> np.ndarray:
+    """(P,) :func:`box_gap` of each pair ``(boxes_a[k], boxes_b[k])``, all at once (every
+    sibling pair of a parent costs one call, not one each)."""
+    axes_a, half_a, center_a = _box_arrays(boxes_a)
+    axes_b, half_b, center_b = _box_arrays(boxes_b)
+    pairs = cross(axes_a[:, :, None, :], axes_b[:, None, :, :]).reshape(-1, 9, 3)
+    norms = np.linalg.norm(pairs, axis=2, keepdims=True)
+    # Parallel edge directions give no axis: their cross product is left out (gap -inf).
+    usable = norms[..., 0] > 1e-9
+    pairs = pairs / np.where(usable[..., None], norms, 1.0)
+    axes = np.concatenate([axes_a, axes_b, pairs], axis=1)  # (P, 15, 3)
+    reach_a = np.abs(axes @ axes_a.transpose(0, 2, 1)) @ half_a[:, :, None]
+    reach_b = np.abs(axes @ axes_b.transpose(0, 2, 1)) @ half_b[:, :, None]
+    offset = np.abs(axes @ (center_b - center_a)[:, :, None])
+    gaps = (offset - reach_a - reach_b)[..., 0]
+    gaps[:, 6:][~usable] = -np.inf
+    return np.maximum(gaps.max(axis=1), 0.0)
+
+
+def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Box axes as rows (P, 3, 3), half extents (P, 3) and centres (P, 3)."""
+    rotations = np.array([box.rotation for box in boxes], dtype=np.float64).reshape(-1, 3, 3)
+    sizes = np.array([box.size for box in boxes], dtype=np.float64).reshape(-1, 3)
+    centers = np.array([box.center for box in boxes], dtype=np.float64).reshape(-1, 3)
+    return rotations.transpose(0, 2, 1), sizes / 2.0, centers
 
 
 # ---------------------------------------------------------------------------

@@ -19,8 +19,11 @@ build and of the generated fixtures before and after.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
+
+from partgraph.geometry import vec3
 
 # ---------------------------------------------------------------------------
 # Vectors and frames
@@ -210,26 +213,28 @@ def matrix_to_axis_angle(rotation: np.ndarray) -> tuple[np.ndarray, float]:
     At angle 0 the axis is +z. At angle pi the axis sign is free; it is chosen with its
     largest component positive so the result is deterministic.
     """
-    w = np.array(
-        [
-            rotation[2, 1] - rotation[1, 2],
-            rotation[0, 2] - rotation[2, 0],
-            rotation[1, 0] - rotation[0, 1],
-        ]
-    )
-    cos = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
-    sin = np.linalg.norm(w) / 2.0
-    angle = float(np.arctan2(sin, cos))
+    axis, angle = axis_angle_of(np.asarray(rotation, dtype=np.float64).tolist())
+    return np.array(axis), angle
+
+
+def axis_angle_of(m: vec3.Mat) -> tuple[vec3.Vec, float]:
+    """:func:`matrix_to_axis_angle` of a rotation given as rows of floats (3x3), in
+    plain floats (called once per symmetric sibling pair)."""
+    w = (m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1])
+    cos = min(max((m[0][0] + m[1][1] + m[2][2] - 1.0) / 2.0, -1.0), 1.0)
+    sin = vec3.norm(w) / 2.0
+    angle = math.atan2(sin, cos)
     if sin > 1e-6:
-        return w / (2.0 * sin), angle
+        return vec3.scale(w, 1.0 / (2.0 * sin)), angle
     if cos > 0:
-        return np.array([0.0, 0.0, 1.0]), 0.0
+        return (0.0, 0.0, 1.0), 0.0
     # Angle ~pi: the symmetric part is cos I + (1 - cos) u u^T, so every column of
     # sym - cos I is a multiple of u; the longest is the best conditioned.
-    outer = (rotation + rotation.T) / 2.0 - cos * np.eye(3)
-    column = outer[:, int(np.argmax(np.einsum("ij,ij->j", outer, outer)))]
-    axis = column / np.linalg.norm(column)
-    return (axis if axis[np.argmax(np.abs(axis))] > 0 else -axis), float(np.pi)
+    outer = [
+        [(m[i][j] + m[j][i]) / 2.0 - (cos if i == j else 0.0) for j in range(3)] for i in range(3)
+    ]
+    axis = vec3.unit(vec3.longest_column(outer))
+    return (axis if axis[vec3.largest_component(axis)] > 0 else vec3.scale(axis, -1.0)), math.pi
 
 
 def coordinate_rotation(axis: int, angle: float) -> np.ndarray:

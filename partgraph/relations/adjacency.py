@@ -13,9 +13,11 @@ cost what the contact region costs, not what the parts cost.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from partgraph.geometry.distance import box_gap, bvh_distance
+from partgraph.geometry.distance import box_gaps, bvh_distance
 from partgraph.relations.features import PartGeometry
 
 
@@ -24,6 +26,26 @@ def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
     bounding spheres (0 when they overlap)."""
     gap = np.linalg.norm(a.sphere_center - b.sphere_center) - a.radius - b.radius
     return max(float(gap), 0.0)
+
+
+def sibling_gaps(parts: Sequence[PartGeometry | None]) -> np.ndarray:
+    """(n, n) symmetric lower bounds (shape units) of the surface distance between
+    siblings: the larger of the bounding-sphere gap and the box gap of each pair, all
+    pairs at once (zero diagonal; rows of parts without geometry are +inf)."""
+    n = len(parts)
+    gaps = np.full((n, n), np.inf)
+    present = [k for k, part in enumerate(parts) if part is not None]
+    np.fill_diagonal(gaps, 0.0)
+    if len(present) < 2:
+        return gaps
+    i, j = np.triu_indices(len(present), k=1)
+    i, j = np.array(present)[i], np.array(present)[j]
+    centers = np.array([p.sphere_center if p is not None else np.zeros(3) for p in parts])
+    radii = np.array([p.radius if p is not None else 0.0 for p in parts])
+    spheres = np.linalg.norm(centers[i] - centers[j], axis=1) - radii[i] - radii[j]
+    boxes = box_gaps([parts[k].box for k in i], [parts[k].box for k in j])
+    gaps[i, j] = gaps[j, i] = np.maximum(np.maximum(spheres, boxes), 0.0)
+    return gaps
 
 
 def exact_distance(a: PartGeometry, b: PartGeometry) -> float:
@@ -45,8 +67,13 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     return distance if distance < threshold else None
 
 
-def adjacency_distance(a: PartGeometry, b: PartGeometry, threshold: float) -> float | None:
-    """The exact distance when it is below ``threshold``, else None (not adjacent)."""
-    if sphere_gap(a, b) >= threshold or box_gap(a.box, b.box) >= threshold:
+def adjacency_distance(
+    a: PartGeometry, b: PartGeometry, threshold: float, gap: float | None = None
+) -> float | None:
+    """The exact distance when it is below ``threshold``, else None (not adjacent).
+    ``gap``: the pair's :func:`sibling_gaps` entry when the caller has it."""
+    if gap is None:
+        gap = max(sphere_gap(a, b), float(box_gaps([a.box], [b.box])[0]))
+    if gap >= threshold:
         return None
     return distance_below(a, b, threshold)

@@ -29,7 +29,7 @@ import numpy as np
 
 from partgraph.errors import PartgraphError
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
-from partgraph.relations.adjacency import adjacency_distance
+from partgraph.relations.adjacency import adjacency_distance, sibling_gaps
 from partgraph.relations.features import (
     PartGeometry,
     SiblingError,
@@ -93,12 +93,17 @@ def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bo
 
 
 def pair_relations(
-    a: PartGeometry, b: PartGeometry, test_symmetry: bool, config: RelationConfig
+    a: PartGeometry,
+    b: PartGeometry,
+    test_symmetry: bool,
+    config: RelationConfig,
+    gap: float | None = None,
 ) -> list[tuple[str, tuple[float, ...], float]]:
-    """(type, params, dist) of every relation that holds from part a to part b."""
+    """(type, params, dist) of every relation that holds from part a to part b;
+    ``gap``: a lower bound of their surface distance (:func:`sibling_gaps`), if known."""
     found = []
     if "ADJ" in config.types:
-        distance = adjacency_distance(a, b, pair_threshold(a, b, config.adj_ratio))
+        distance = adjacency_distance(a, b, pair_threshold(a, b, config.adj_ratio), gap)
         if distance is not None:
             found.append(("ADJ", (), distance))
     if not test_symmetry:
@@ -158,12 +163,14 @@ def detect_from_geometry(
 ) -> list[Edge]:
     """Edges between prepared parts (None: a part without geometry, no edges)."""
     edges = []
+    gaps = sibling_gaps(parts) if "ADJ" in config.types else None
     for i in range(len(parts)):
         for j in range(i + 1, len(parts)):
             if parts[i] is None or parts[j] is None:
                 continue
             symmetric = not config.same_label_only or labels[i] == labels[j]
-            found = pair_relations(parts[i], parts[j], symmetric, config)
+            gap = float(gaps[i, j]) if gaps is not None else None
+            found = pair_relations(parts[i], parts[j], symmetric, config, gap)
             edges.extend(Edge(i, j, kind, params, dist) for kind, params, dist in found)
             _join_exact_copies(parts, i, j, found, config)
     order = {t: k for k, t in enumerate(EDGE_TYPES)}

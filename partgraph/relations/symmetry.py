@@ -38,16 +38,18 @@ all points dilutes.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from partgraph.geometry import vec3
 from partgraph.geometry.distance import point_surface_distance
 from partgraph.geometry.mesh import unique_rows
 from partgraph.geometry.rotation import (
+    axis_angle_of,
     axis_angle_to_matrix,
-    cross,
     matrix_to_axis_angle,
     rotation_vector_to_matrix,
     signed_permutations,
@@ -126,11 +128,15 @@ def rotation_transform(
 
 
 def _mirror_normal(matrix: np.ndarray) -> np.ndarray:
-    """Unit normal of the mirror nearest an improper orthogonal matrix: for a
-    reflection ``I - M = 2 n n^T``, so n is its largest column, normalised."""
-    diff = np.eye(3) - matrix
-    col = diff[:, int(np.argmax(np.einsum("ij,ij->j", diff, diff)))]
-    return col / np.linalg.norm(col)
+    """Unit normal (3,) of the mirror nearest an improper orthogonal matrix."""
+    return np.array(_mirror_normal_of(matrix.tolist()))
+
+
+def _mirror_normal_of(m: vec3.Mat) -> vec3.Vec:
+    """:func:`_mirror_normal` in plain floats: for a reflection ``I - M = 2 n n^T``, so
+    n is its longest column, normalised."""
+    diff = [[(1.0 if i == j else 0.0) - m[i][j] for j in range(3)] for i in range(3)]
+    return vec3.unit(vec3.longest_column(diff))
 
 
 def _project(kind: str, matrix: np.ndarray, translation: np.ndarray):
@@ -180,28 +186,31 @@ def _project_many(
 def symmetry_params(
     kind: str, matrix: np.ndarray, translation: np.ndarray, a: PartGeometry, b: PartGeometry
 ) -> tuple[float, ...]:
-    """StructureNet params (module docstring) of a transform already of type ``kind``."""
-    mid = (a.centroid + b.centroid) / 2.0
+    """StructureNet params (module docstring) of a transform already of type ``kind``.
+    (Plain float arithmetic: it runs for every symmetric pair.)"""
+    t = tuple(translation.tolist())
     if kind == "TRANS_SYM":
-        return tuple(translation.tolist())
+        return t
+    ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
+    mid = vec3.scale(vec3.add(ca, cb), 0.5)
     if kind == "REF_SYM":
-        n = _mirror_normal(matrix)
+        n = _mirror_normal_of(matrix.tolist())
         # (np.allclose's rule, written out: it is called for every reflection found.)
-        same = np.all(np.abs(a.centroid - b.centroid) <= 1e-8 + 1e-5 * np.abs(b.centroid))
-        if np.dot(n, b.centroid - a.centroid) < 0 or (same and n[np.argmax(np.abs(n))] < 0):
-            n = -n
-        offset = np.dot(translation, n) / 2.0  # the plane is n . x = offset
-        point = mid - (np.dot(n, mid) - offset) * n
-        return tuple(point.tolist()) + tuple(n.tolist())
-    axis, angle = matrix_to_axis_angle(matrix)
+        same = all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(ca, cb, strict=True))
+        if vec3.dot(n, vec3.sub(cb, ca)) < 0 or (same and n[vec3.largest_component(n)] < 0):
+            n = vec3.scale(n, -1.0)
+        offset = vec3.dot(t, n) / 2.0  # the plane is n . x = offset
+        point = vec3.sub(mid, vec3.scale(n, vec3.dot(n, mid) - offset))
+        return point + n
+    axis, angle = axis_angle_of(matrix.tolist())
     # Pivot: the solution of (I - R) p = t perpendicular to the axis,
     # p = (t + cot(angle / 2) axis x t) / 2 (t without its component along the axis),
     # moved along the axis to the point nearest the centroids' midpoint.
-    across = translation - np.dot(translation, axis) * axis
-    cot = 1.0 / np.tan(angle / 2.0) if angle > 1e-9 else 0.0  # no turn: no pivot to find
-    pivot = 0.5 * (across + cot * cross(axis, across))
-    pivot = pivot + np.dot(mid - pivot, axis) * axis
-    return tuple(pivot.tolist()) + tuple(axis.tolist()) + (angle,)
+    across = vec3.sub(t, vec3.scale(axis, vec3.dot(t, axis)))
+    cot = 1.0 / math.tan(angle / 2.0) if angle > 1e-9 else 0.0  # no turn: no pivot to find
+    pivot = vec3.scale(vec3.add(across, vec3.scale(vec3.cross(axis, across), cot)), 0.5)
+    pivot = vec3.add(pivot, vec3.scale(axis, vec3.dot(vec3.sub(mid, pivot), axis)))
+    return pivot + axis + (angle,)
 
 
 def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -272,11 +281,14 @@ def _pulled_back(
     return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
 
 
-def _motion_key(reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bytes:
+def _motion_key(
+    reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray
+) -> tuple[float, ...]:
     """A motion of the reference onto itself, rounded (1e-9; translations relative to
     its radius), as a dictionary key."""
-    rounded = np.concatenate([matrix.ravel(), translation / reference.radius])
-    return (np.round(rounded, 9) + 0.0).tobytes()
+    scale = 1.0 / reference.radius
+    values = matrix.ravel().tolist() + [v * scale for v in translation.tolist()]
+    return tuple(round(v, 9) + 0.0 for v in values)
 
 
 def _measured_error(
