@@ -83,6 +83,7 @@ class PartGeometry:
         self._seed = seed
         self._scene = None
         self._bvh = None
+        self._cropped_faces = 0  # triangles put into crop hierarchies so far
         self._origin = mesh.vertices.mean(axis=0)
         self.motion_memo: dict = {}
         """Symmetry errors and scores of motions of this part onto itself (copies'
@@ -210,12 +211,17 @@ class PartGeometry:
         """FCL collision object of only the triangles that may lie within ``margin`` of
         ``box`` (:func:`~partgraph.geometry.distance.faces_near_box`), or None when no
         triangle does. A hierarchy of a few triangles near a sibling costs far less
-        than one of the whole part; the whole part's is built once and reused."""
+        than one of the whole part; once this part's crops would add up to more
+        triangles than the part has (a part crossed by many siblings), the whole
+        part's hierarchy is built, once, and used from then on. Either gives the
+        same exact distance below ``margin``."""
         near = faces_near_box(self.mesh, box, margin)
-        if near.all():
-            return self.bvh()
-        if not near.any():
+        count = int(near.sum())
+        if count == 0:
             return None
+        if self._bvh is not None or self._cropped_faces + count >= len(near):
+            return self.bvh()
+        self._cropped_faces += count
         return mesh_bvh(
             remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[near]))
         )

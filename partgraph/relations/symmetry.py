@@ -281,14 +281,11 @@ def _pulled_back(
     return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
 
 
-def _motion_key(
-    reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray
-) -> tuple[float, ...]:
+def _motion_key(reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bytes:
     """A motion of the reference onto itself, rounded (1e-9; translations relative to
     its radius), as a dictionary key."""
-    scale = 1.0 / reference.radius
-    values = matrix.ravel().tolist() + [v * scale for v in translation.tolist()]
-    return tuple(round(v, 9) + 0.0 for v in values)
+    values = np.concatenate([matrix.ravel(), translation / reference.radius])
+    return (np.rint(values * 1e9) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
 
 
 def _measured_error(
