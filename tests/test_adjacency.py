@@ -141,3 +141,40 @@ def test_cropped_query_builds_a_small_hierarchy_for_a_small_contact():
     assert 0 < near.sum() < len(seat.mesh.faces) / 50
     assert distance_below(seat, leg, pair_threshold(seat, leg)) == pytest.approx(0.0, abs=1e-9)
     assert seat._bvh is None
+
+
+def test_crossing_parts_are_settled_without_any_hierarchy():
+    """Two finely tessellated parts that cross: an edge provably passes through the
+    other surface, so the distance is 0 with no FCL hierarchy built at all."""
+    a = prepare_part(_sphere(0.5, [0.0, 0.0, 0.0], subdivisions=4))
+    b = prepare_part(_sphere(0.3, [0.6, 0.0, 0.0], subdivisions=4))
+    assert distance_below(a, b, pair_threshold(a, b)) == 0.0
+    assert exact_distance(prepare_part(a.mesh), prepare_part(b.mesh)) == 0.0
+    assert a._bvh is None and b._bvh is None
+    assert a._cropped_faces == 0 and b._cropped_faces == 0
+
+
+def test_nested_parts_are_not_taken_for_crossing():
+    """A sphere just inside another never crosses it: the crossing test proves nothing
+    and the exact query gives the positive gap between the two surfaces."""
+    outer = prepare_part(_sphere(0.5, [0.0, 0.0, 0.0], subdivisions=4))
+    inner = prepare_part(_sphere(0.49, [0.0, 0.0, 0.0], subdivisions=4))
+    distance = distance_below(outer, inner, pair_threshold(outer, inner))
+    assert distance == exact_distance(outer, inner)
+    assert 0.005 < distance < 0.011
+
+
+def test_a_part_near_many_siblings_builds_its_hierarchy_once():
+    """Crops are for a small contact; once a part's crops would add up to its own size
+    (many siblings around it) its whole hierarchy is built, once, and reused, and
+    every distance is the full query's."""
+    hub = prepare_part(_sphere(0.5, [0.0, 0.0, 0.0], subdivisions=3))
+    whole = prepare_part(hub.mesh)
+    directions = np.array([d for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)], float) - 1.0
+    for direction in directions / np.linalg.norm(directions, axis=1)[:, None]:
+        spoke = prepare_part(_sphere(0.3, direction * 0.81, subdivisions=1))
+        threshold = pair_threshold(hub, spoke)
+        full = exact_distance(whole, spoke)
+        assert distance_below(hub, spoke, threshold) == (full if full < threshold else None)
+    assert hub._bvh is not None
+    assert hub._cropped_faces <= len(hub.mesh.faces)

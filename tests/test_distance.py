@@ -350,3 +350,37 @@ def test_faces_near_box_keeps_every_triangle_within_the_margin(seed):
         tri = np.repeat(triangles[index][None], len(inside), axis=0)
         assert point_triangle_distance(inside, tri).min() > margin
     assert 0 < kept.sum() < len(kept)
+
+
+def test_segment_triangle_crossing_is_proved_only_for_true_crossings():
+    """A True proves the segment passes through the triangle's interior; ends on the
+    plane, edges hit, misses and segments on one side are never claimed."""
+    from partgraph.geometry.distance import segments_cross_triangles
+
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    cases = [  # (start, end, crosses)
+        ([0.2, 0.2, -1.0], [0.2, 0.2, 1.0], True),
+        ([0.2, 0.2, 1.0], [0.3, 0.1, -1.0], True),
+        ([0.2, 0.2, 0.0], [0.2, 0.2, 1.0], False),  # ends on the triangle: touching
+        ([0.8, 0.8, -1.0], [0.8, 0.8, 1.0], False),  # passes the plane outside
+        ([0.5, 0.0, -1.0], [0.5, 0.0, 1.0], False),  # through an edge
+        ([0.2, 0.2, 0.5], [0.2, 0.2, 1.0], False),  # one side only
+        ([-1.0, 0.2, 0.0], [2.0, 0.2, 0.0], False),  # in the plane
+    ]
+    starts, ends = (np.array([c[i] for c in cases]) for i in (0, 1))
+    got = segments_cross_triangles(starts, ends, np.repeat(tri[None], len(cases), axis=0))
+    assert got.tolist() == [c[2] for c in cases]
+    # Random cases: every claim has its crossing point strictly inside the triangle.
+    rng = np.random.default_rng(3)
+    p, q, tris = (
+        rng.normal(size=(4000, 3)),
+        rng.normal(size=(4000, 3)),
+        rng.normal(size=(4000, 3, 3)),
+    )
+    claimed = segments_cross_triangles(p, q, tris)
+    assert 100 < claimed.sum() < 4000
+    for k in np.flatnonzero(claimed):
+        a, b, c = tris[k]
+        # p + s (q - p) = a + u (b - a) + v (c - a)
+        s, u, v = np.linalg.solve(np.stack([p[k] - q[k], b - a, c - a], axis=1), p[k] - a)
+        assert 0 < s < 1 and u > 0 and v > 0 and u + v < 1

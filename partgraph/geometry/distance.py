@@ -142,6 +142,37 @@ def _point_segment_distance(p: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.n
     return np.linalg.norm(p - (u + t[:, None] * d), axis=1)
 
 
+def segments_cross_triangles(
+    starts: np.ndarray, ends: np.ndarray, triangles: np.ndarray
+) -> np.ndarray:
+    """(M,) bool: whether segment k (``starts[k]`` to ``ends[k]``, (M, 3)) provably
+    passes through the interior of triangle k (``triangles[k]``, (M, 3, 3)), in
+    float64: its two ends strictly on opposite sides of the triangle's plane and the
+    line strictly inside the triangle's three edges. A sign is trusted only when its
+    triple product exceeds ``1e-9 e^3``, e the extent of the five points (rounding
+    errs by about ``1e-15 e^3``), so True proves the two surfaces meet (distance 0);
+    touching, grazing and near-degenerate cases give False, and are left to the
+    exact distance."""
+    p, q = np.asarray(starts, dtype=np.float64), np.asarray(ends, dtype=np.float64)
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    points = np.stack([a, b, c, p, q], axis=1)
+    tol = 1e-9 * (points.max(axis=1) - points.min(axis=1)).max(axis=1) ** 3
+
+    def side(u: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Sign (-1, 0, 1) of the triple product [u, v, w]; 0 where it is too small."""
+        value = np.einsum("ij,ij->i", cross(u, v), w)
+        return np.where(np.abs(value) > tol, np.sign(value), 0.0)
+
+    normal = cross(b - a, c - a)  # [b - a, c - a, x - a] = normal . (x - a)
+    height_p = np.einsum("ij,ij->i", normal, p - a)
+    height_q = np.einsum("ij,ij->i", normal, q - a)
+    across = (np.minimum(height_p, height_q) < -tol) & (np.maximum(height_p, height_q) > tol)
+    pa, pb, pc, pq = a - p, b - p, c - p, q - p
+    turn_ab, turn_bc, turn_ca = side(pa, pb, pq), side(pb, pc, pq), side(pc, pa, pq)
+    inside = (turn_ab != 0) & (turn_ab == turn_bc) & (turn_bc == turn_ca)
+    return across & inside
+
+
 def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
     """(M,) unsigned distance of each point (M, 3) to the triangle surface of ``mesh``.
 

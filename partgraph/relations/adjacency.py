@@ -20,6 +20,9 @@ import numpy as np
 from partgraph.geometry.distance import box_gaps, bvh_distance
 from partgraph.relations.features import PartGeometry
 
+CROSSING_TEST_FACES = 500
+"""Near triangles (both parts together) from which a pair is first tested for crossing."""
+
 
 def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
     """Lower bound (shape units) of the surface distance: the gap between the two
@@ -58,13 +61,31 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
 
     Only triangles within ``threshold`` of the other part's box can be closer than
     ``threshold`` to its surface (which lies inside that box), so the exact query
-    runs on those alone: the same minimum whenever it is below the threshold."""
-    near_a = a.bvh_near(b.box, threshold)
-    near_b = b.bvh_near(a.box, threshold) if near_a is not None else None
-    if near_a is None or near_b is None:
+    runs on those alone: the same minimum whenever it is below the threshold.
+    Crossing parts (most adjacent pairs) with many near triangles are settled
+    first without it: an edge of one that provably passes through the other's
+    surface puts them at 0."""
+    near_a = a.faces_near(b.box, threshold)
+    near_b = b.faces_near(a.box, threshold) if near_a.any() else near_a[:0]
+    if not near_b.any():
         return None
-    distance = bvh_distance(near_a, near_b)[0]
+    # Below a few hundred triangles the hierarchies cost less than the ray casts.
+    if near_a.sum() + near_b.sum() >= CROSSING_TEST_FACES and (
+        _edges_cross(a, near_a, b) or _edges_cross(b, near_b, a)
+    ):
+        return 0.0
+    distance = bvh_distance(a.bvh_of(near_a), b.bvh_of(near_b))[0]
     return distance if distance < threshold else None
+
+
+def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
+    """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface."""
+    corners = a.mesh.faces[faces]
+    edges = np.sort(np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]]))
+    edges = np.unique(edges[:, 0] * len(a.mesh.vertices) + edges[:, 1])  # each edge once
+    starts = a.mesh.vertices[edges // len(a.mesh.vertices)]
+    ends = a.mesh.vertices[edges % len(a.mesh.vertices)]
+    return b.crossed_by(starts, ends)
 
 
 def adjacency_distance(

@@ -20,7 +20,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
-from partgraph.geometry.distance import bounding_sphere, faces_near_box, mesh_bvh
+from partgraph.geometry.distance import (
+    bounding_sphere,
+    faces_near_box,
+    mesh_bvh,
+    segments_cross_triangles,
+)
 from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
 from partgraph.geometry.mesh import (
     clean_mesh,
@@ -50,6 +55,9 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     outer = np.einsum("fki,fkj->fij", tri, tri) + np.einsum("fi,fj->fij", corner_sum, corner_sum)
     second = np.einsum("f,fij->ij", areas, outer) / (12.0 * total)
     return total, centroid, second - np.outer(centroid, centroid)
+
+
+_CROSSING_TRIES = 64  # hits tested in float64 per crossed_by call
 
 
 class PartGeometry:
@@ -207,23 +215,45 @@ class PartGeometry:
             self._bvh = mesh_bvh(self.mesh)
         return self._bvh
 
-    def bvh_near(self, box: Box, margin: float):
-        """FCL collision object of only the triangles that may lie within ``margin`` of
-        ``box`` (:func:`~partgraph.geometry.distance.faces_near_box`), or None when no
-        triangle does. A hierarchy of a few triangles near a sibling costs far less
-        than one of the whole part; once this part's crops would add up to more
-        triangles than the part has (a part crossed by many siblings), the whole
-        part's hierarchy is built, once, and used from then on. Either gives the
-        same exact distance below ``margin``."""
-        near = faces_near_box(self.mesh, box, margin)
-        count = int(near.sum())
-        if count == 0:
-            return None
-        if self._bvh is not None or self._cropped_faces + count >= len(near):
+    def crossed_by(self, starts: np.ndarray, ends: np.ndarray) -> bool:
+        """Whether some segment (``starts[k]`` to ``ends[k]``, (K, 3)) provably crosses
+        this part's surface, so the surfaces holding the segments meet it (distance
+        0). The raycasting scene finds each segment's first triangle (float32); the
+        float64 test :func:`~partgraph.geometry.distance.segments_cross_triangles`
+        decides, so a False is only "not proven" and a True is certain."""
+        import open3d as o3d
+
+        rays = np.hstack([starts - self._origin, ends - starts]).astype(np.float32)
+        hits = self._raycasting_scene().cast_rays(o3d.core.Tensor(rays), nthreads=1)
+        # The ray parameter runs from 0 to 1 along the segment. Hits near either end
+        # are segments ending on the surface (touching), which the float64 test
+        # cannot prove; a proof needs one crossing, so a few hits are enough.
+        t_hit = hits["t_hit"].numpy()
+        hit = np.flatnonzero((t_hit > 1e-4) & (t_hit < 1.0 - 1e-4))[:_CROSSING_TRIES]
+        if len(hit) == 0:
+            return False
+        faces = self.mesh.faces[hits["primitive_ids"].numpy()[hit].astype(np.int64)]
+        triangles = self.mesh.vertices[faces]
+        return bool(segments_cross_triangles(starts[hit], ends[hit], triangles).any())
+
+    def faces_near(self, box: Box, margin: float) -> np.ndarray:
+        """(F,) bool: the triangles that may lie within ``margin`` of ``box``
+        (:func:`~partgraph.geometry.distance.faces_near_box`)."""
+        return faces_near_box(self.mesh, box, margin)
+
+    def bvh_of(self, faces: np.ndarray):
+        """FCL collision object of only the triangles ``faces`` ((F,) bool, some True)
+        of this part. A hierarchy of a few triangles near a sibling costs far less than
+        one of the whole part; once this part's crops would add up to more triangles
+        than the part has (a part crossed by many siblings), the whole part's
+        hierarchy is built, once, and used from then on. Either gives the same exact
+        distance between those triangles and another part's."""
+        count = int(faces.sum())
+        if self._bvh is not None or self._cropped_faces + count >= len(faces):
             return self.bvh()
         self._cropped_faces += count
         return mesh_bvh(
-            remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[near]))
+            remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[faces]))
         )
 
 
