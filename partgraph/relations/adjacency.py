@@ -79,13 +79,14 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
 
 
 def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
-    """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface."""
+    """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface.
+    Each edge is taken from the triangle that runs it from its lower vertex index to
+    its higher: once on a consistently wound closed mesh, with no sort (an edge missed
+    elsewhere only leaves the pair to the exact query)."""
     corners = a.mesh.faces[faces]
-    edges = np.sort(np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]]))
-    edges = np.unique(edges[:, 0] * len(a.mesh.vertices) + edges[:, 1])  # each edge once
-    starts = a.mesh.vertices[edges // len(a.mesh.vertices)]
-    ends = a.mesh.vertices[edges % len(a.mesh.vertices)]
-    return b.crossed_by(starts, ends)
+    edges = np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]])
+    edges = edges[edges[:, 0] < edges[:, 1]]
+    return b.crossed_by(a.mesh.vertices[edges[:, 0]], a.mesh.vertices[edges[:, 1]])
 
 
 def adjacency_distance(

@@ -42,6 +42,7 @@ from partgraph.relations.symmetry import (
     SymmetryFit,
     fit_copies,
     fitting_error,
+    relative_position,
     transform_from_params,
 )
 
@@ -111,10 +112,11 @@ def pair_relations(
     threshold = pair_threshold(a, b, config.sym_ratio)
     if not could_be_symmetric(a, b, threshold):
         return found
+    position = relative_position(a, b)
     for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first
         if kind not in config.types:
             continue
-        fit = fit_copies(kind, a, b, threshold, config.fit)
+        fit = fit_copies(kind, a, b, threshold, config.fit, position)
         if fit is not None and a.copy[0] is b.copy[0] and a is not b:
             fit = _decided_on_the_pair(a, b, fit, threshold, config)
         if fit is not None and fit.error < threshold:

@@ -511,24 +511,37 @@ def _candidates_for(
         yield pool[i][0], pool[i][1], float(scores[i])
 
 
+def relative_position(a: PartGeometry, b: PartGeometry) -> bytes | None:
+    """Key of ``C_a^-1 C_b`` for two copies a = C_a(r), b = C_b(r) of one reference r
+    (:func:`fit_copies`), or None when they are not copies of one part. Pairs with
+    equal keys are in the same relative position."""
+    reference, p_a, t_a = a.copy
+    if b.copy[0] is not reference:
+        return None
+    _, p_b, t_b = b.copy
+    return _motion_key(reference, p_a.T @ p_b, p_a.T @ (t_b - t_a))
+
+
 def fit_copies(
     kind: str,
     a: PartGeometry,
     b: PartGeometry,
     threshold: float,
     settings: FitSettings | None = None,
+    position: bytes | None = None,
 ) -> SymmetryFit | None:
     """:func:`fit_symmetry` for two copies of one reference, shared between pairs in the
     same relative position: with a = C_a(r) and b = C_b(r), pairs with equal
     ``C_a^-1 C_b`` differ by one motion D (a' = D a, b' = D b), so ``D S D^-1`` fits
     a' onto b' as S fits a onto b, of the same type and with the same error. Rows of
-    slats or a grid of legs then fit each spacing once, not each pair."""
-    reference, p_a, t_a = a.copy
-    if b.copy[0] is not reference:
+    slats or a grid of legs then fit each spacing once, not each pair. ``position``:
+    the pair's :func:`relative_position` when the caller has it (one per pair, for
+    every type)."""
+    position = position if position is not None else relative_position(a, b)
+    if position is None:
         return fit_symmetry(kind, a, b, threshold, settings)
-    _, p_b, t_b = b.copy
-    relative = (p_a.T @ p_b, p_a.T @ (t_b - t_a))  # C_a^-1 C_b
-    key = ("fit", kind, _motion_key(reference, *relative), round(threshold / reference.radius, 9))
+    reference, p_a, t_a = a.copy
+    key = ("fit", kind, position, round(threshold / reference.radius, 9))
     memo = reference.motion_memo
     if key not in memo:
         fit = fit_symmetry(kind, a, b, threshold, settings)
