@@ -50,11 +50,13 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     if total <= 0:
         raise ValueError("surface_moments: the mesh has zero area")
     corner_sum = tri.sum(axis=1)
-    centroid = (areas[:, None] * corner_sum).sum(axis=0) / (3.0 * total)
-    # E[x x^T] on a triangle = (sum_i v_i v_i^T + s s^T) / 12 with s the corner sum.
-    outer = np.einsum("fki,fkj->fij", tri, tri) + np.einsum("fi,fj->fij", corner_sum, corner_sum)
-    second = np.einsum("f,fij->ij", areas, outer) / (12.0 * total)
-    return total, centroid, second - np.outer(centroid, centroid)
+    centroid = areas @ corner_sum / (3.0 * total)
+    # E[x x^T] on a triangle = (sum_i v_i v_i^T + s s^T) / 12 with s the corner sum;
+    # the area-weighted sums over triangles as (3, F) @ (F, 3) products.
+    second = (areas[:, None] * corner_sum).T @ corner_sum
+    for k in range(3):
+        second += (areas[:, None] * tri[:, k]).T @ tri[:, k]
+    return total, centroid, second / (12.0 * total) - np.outer(centroid, centroid)
 
 
 _CROSSING_TRIES = 64  # hits tested in float64 per crossed_by call
