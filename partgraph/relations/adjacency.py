@@ -16,12 +16,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from partgraph.geometry.distance import box_gaps, bvh_distance
 from partgraph.relations.features import PartGeometry
 
-CROSSING_TEST_FACES = 500
-"""Near triangles (both parts together) from which a pair is first tested for crossing."""
+LARGE_CONTACT_FACES = 500
+"""Near triangles (both parts together) from which a pair is first tested for crossing
+and its crop tightened by the nearest vertices (:func:`distance_below`)."""
 
 
 def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
@@ -62,20 +64,41 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     Only triangles within ``threshold`` of the other part's box can be closer than
     ``threshold`` to its surface (which lies inside that box), so the exact query
     runs on those alone: the same minimum whenever it is below the threshold.
-    Crossing parts (most adjacent pairs) with many near triangles are settled
-    first without it: an edge of one that provably passes through the other's
-    surface puts them at 0."""
+    When many triangles are near (``LARGE_CONTACT_FACES``), crossing parts (most
+    adjacent pairs) are settled first without it: an edge of one that provably
+    passes through the other's surface puts them at 0. Otherwise the nearest pair
+    of vertices bounds the distance from above, and only triangles within that
+    bound of the other's box can hold the closest points: usually a few dozen, not
+    the thousands within the threshold."""
     near_a = a.faces_near(b.box, threshold)
     near_b = b.faces_near(a.box, threshold) if near_a.any() else near_a[:0]
     if not near_b.any():
         return None
-    # Below a few hundred triangles the hierarchies cost less than the ray casts.
-    if near_a.sum() + near_b.sum() >= CROSSING_TEST_FACES and (
-        _edges_cross(a, near_a, b) or _edges_cross(b, near_b, a)
-    ):
-        return 0.0
+    # Below a few hundred triangles the hierarchies cost less than these shortcuts.
+    if near_a.sum() + near_b.sum() >= LARGE_CONTACT_FACES:
+        if _edges_cross(a, near_a, b) or _edges_cross(b, near_b, a):
+            return 0.0
+        bound = _vertex_gap(a, near_a, b, near_b, threshold)
+        if bound == 0.0:  # a shared point: the surfaces touch
+            return 0.0
+        if bound < threshold:
+            near_a, near_b = a.faces_near(b.box, bound), b.faces_near(a.box, bound)
     distance = bvh_distance(a.bvh_of(near_a), b.bvh_of(near_b))[0]
     return distance if distance < threshold else None
+
+
+def _vertex_gap(
+    a: PartGeometry, faces_a: np.ndarray, b: PartGeometry, faces_b: np.ndarray, limit: float
+) -> float:
+    """The smallest distance between a vertex of a's triangles ``faces_a`` and one of
+    b's ``faces_b`` ((F,) bool each), or ``limit`` when none is closer: two surface
+    points, so an upper bound of the surface distance."""
+    points_a = a.mesh.vertices[np.unique(a.mesh.faces[faces_a])]
+    points_b = b.mesh.vertices[np.unique(b.mesh.faces[faces_b])]
+    if len(points_a) > len(points_b):
+        points_a, points_b = points_b, points_a
+    gaps, _ = cKDTree(points_b).query(points_a, distance_upper_bound=limit)
+    return min(float(gaps.min()), limit)
 
 
 def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
