@@ -178,3 +178,25 @@ def test_a_part_near_many_siblings_builds_its_hierarchy_once():
         assert distance_below(hub, spoke, threshold) == (full if full < threshold else None)
     assert hub._bvh is not None
     assert hub._cropped_faces <= len(hub.mesh.faces)
+
+
+def test_a_near_pair_crops_to_the_nearest_vertices_distance():
+    """Two finely tessellated ellipsoids whose nearest vertices face each other 0.3 of
+    the threshold apart: hundreds of triangles lie within the threshold of the other's
+    box, but only the few within the nearest vertex pair's distance enter the
+    hierarchies, and the distance is the full query's."""
+
+    def ellipsoid(centre) -> PartMesh:
+        mesh = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+        mesh.apply_scale([1.0, 0.8, 0.6])
+        mesh.apply_translation(centre)
+        return PartMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+
+    a = prepare_part(ellipsoid([0.0, 0.0, 0.0]))
+    threshold = pair_threshold(a, a)
+    b = prepare_part(ellipsoid([0.0, 0.0, 0.6 + 0.3 * threshold]))
+    near = faces_near_box(a.mesh, b.box, threshold).sum()
+    assert near > 500
+    full = exact_distance(prepare_part(a.mesh), prepare_part(b.mesh))
+    assert distance_below(a, b, threshold) == full == pytest.approx(0.3 * threshold)
+    assert 0 < a._cropped_faces < near / 10
