@@ -52,8 +52,20 @@ def remove_duplicate_faces(mesh: PartMesh) -> PartMesh:
     twice with opposite orientation becomes one. The first occurrence is kept."""
     if len(mesh.faces) == 0:
         return mesh
-    _, first, _ = unique_rows(np.sort(mesh.faces, axis=1))
-    return PartMesh(mesh.vertices, mesh.faces[np.sort(first)])
+    return PartMesh(mesh.vertices, mesh.faces[_first_of_each_face(mesh)])
+
+
+def _first_of_each_face(mesh: PartMesh) -> np.ndarray:
+    """Sorted indices (K,) of the first occurrence of each distinct triangle (as a
+    set of vertex indices)."""
+    corners = np.sort(mesh.faces, axis=1)
+    n = len(mesh.vertices)
+    if n < 2**21:  # three indices fit one int64 key: a 1-D stable sort, not a lexsort
+        key = (corners[:, 0] * n + corners[:, 1]) * n + corners[:, 2]
+        first = np.unique(key, return_index=True)[1]
+    else:
+        first = unique_rows(corners)[1]
+    return np.sort(first)
 
 
 def remove_degenerate_faces(mesh: PartMesh, area_eps: float = 0.0) -> PartMesh:
@@ -62,8 +74,17 @@ def remove_degenerate_faces(mesh: PartMesh, area_eps: float = 0.0) -> PartMesh:
     if len(f) == 0:
         return mesh
     distinct = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    keep = distinct & (triangle_areas(mesh.vertices, f) > area_eps)
-    return PartMesh(mesh.vertices, f[keep])
+    keep = distinct & (mesh.face_areas > area_eps)
+    return _with_areas(PartMesh(mesh.vertices, f[keep]), mesh.face_areas[keep])
+
+
+def _with_areas(mesh: PartMesh, areas: np.ndarray) -> PartMesh:
+    """``mesh`` with its ``face_areas`` set to ``areas`` (F,), known from the mesh it was
+    made from (welding and dropping triangles move no corner, so the areas are the
+    same floats): the cleaning steps then compute areas once, not once a step."""
+    areas.setflags(write=False)
+    mesh.__dict__["face_areas"] = areas  # what the cached_property would store
+    return mesh
 
 
 def remove_unreferenced_vertices(mesh: PartMesh) -> PartMesh:
@@ -83,9 +104,21 @@ def clean_mesh(mesh: PartMesh) -> PartMesh:
         return mesh
     mesh = merge_duplicate_vertices(mesh)
     mesh = remove_degenerate_faces(mesh)
-    mesh = remove_duplicate_faces(mesh)
-    mesh = remove_unreferenced_vertices(mesh)
-    return PartMesh(mesh.vertices, mesh.faces, clean=True)
+    return _without_duplicates(mesh)
+
+
+def _without_duplicates(mesh: PartMesh) -> PartMesh:
+    """The clean mesh of one whose triangles all have distinct vertices and area:
+    duplicate triangles and unreferenced vertices dropped. Its triangle areas are
+    the input's, kept (the same corners in the same order give the same floats)."""
+    if len(mesh.faces):
+        keep = _first_of_each_face(mesh)
+        areas = mesh.face_areas[keep]
+        mesh = remove_unreferenced_vertices(PartMesh(mesh.vertices, mesh.faces[keep]))
+    else:
+        areas = np.zeros(0)
+        mesh = remove_unreferenced_vertices(mesh)
+    return _with_areas(PartMesh(mesh.vertices, mesh.faces, clean=True), areas)
 
 
 def surface_area(mesh: PartMesh) -> float:
@@ -103,8 +136,8 @@ def clean_union(meshes: list[PartMesh]) -> PartMesh:
         return meshes[0]
     if not all(m.clean for m in meshes):
         return clean_mesh(PartMesh.concatenate(meshes))
-    union = remove_duplicate_faces(merge_duplicate_vertices(PartMesh.concatenate(meshes)))
-    return PartMesh(union.vertices, union.faces, clean=True)
+    welded = merge_duplicate_vertices(PartMesh.concatenate(meshes))
+    return _without_duplicates(_with_areas(welded, np.concatenate([m.face_areas for m in meshes])))
 
 
 def clean_subtree_meshes(shape: Shape) -> list[PartMesh]:
