@@ -161,7 +161,8 @@ def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
 
 def write_record(out: str | Path, record: dict[str, Any]) -> Path:
     path = record_path(out, record["category"], record["anno_id"])
-    return write_text_atomic(path, json.dumps(record, sort_keys=True) + "\n")
+    # Advisory (the files say whether a shape is written): no fsync to wait for.
+    return write_text_atomic(path, json.dumps(record, sort_keys=True) + "\n", durable=False)
 
 
 def read_record(out: str | Path, category: str, anno_id: str) -> dict[str, Any] | None:
