@@ -105,7 +105,7 @@ def fit_obb(vertices: np.ndarray, hull: ConvexHull | None = None) -> Box:
     pts = _validated(vertices)
     origin = pts.mean(axis=0)
     x = pts - origin
-    scale = float(np.ptp(x, axis=0).max())
+    scale = float(np.ptp(x.T, axis=1).max())
     if scale == 0.0:
         return _canonical_box(origin, np.eye(3), x)
     hull = _hull(x, scale, hull)
@@ -212,8 +212,8 @@ def _min_area_rectangle_angle(points2d: np.ndarray) -> float:
 def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> Box:
     """Tight box of centred points ``x`` in ``rotation``'s frame, in canonical form."""
     rotation = nearest_rotation(rotation)
-    local = x @ rotation
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    local = rotation.T @ x.T  # (3, N): numpy reduces long contiguous rows far faster
+    lo, hi = local.min(axis=1), local.max(axis=1)
     size = hi - lo
     center = origin + rotation @ ((lo + hi) / 2)
     floor = max(MIN_THICKNESS_RATIO * float(size.max()), MIN_THICKNESS)
@@ -331,14 +331,14 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
     """Per box axis, unit directions (k, 3) of hull edges lying in one of the two
     box faces normal to it; None when some face holds two non-parallel edges
     (it is flush with a hull face)."""
-    local = data.points @ rotation
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    local = rotation.T @ data.points.T  # (3, h)
+    lo, hi = local.min(axis=1), local.max(axis=1)
     tol = _FLUSH_TOL * float((hi - lo).max())
     out = []
     for a in range(3):
         dirs = []
         for side in (lo[a], hi[a]):
-            on = np.abs(local[:, a] - side) <= tol
+            on = np.abs(local[a] - side) <= tol
             inside = on[data.edges[:, 0]] & on[data.edges[:, 1]]
             vec = data.points[data.edges[inside, 1]] - data.points[data.edges[inside, 0]]
             if len(vec) == 0:
@@ -435,10 +435,14 @@ def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
 
 def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """(B,) box volume of ``points`` (h, 3) in each frame of ``rotations`` (B, 3, 3)."""
-    # One (h, 3B) product: reducing along contiguous rows is far faster than (B, h, 3).
-    flat = points @ rotations.transpose(1, 0, 2).reshape(3, -1)
-    extent = (flat.max(axis=0) - flat.min(axis=0)).reshape(-1, 3)
-    return np.prod(extent, axis=1)
+    return np.prod(_axis_spans(points, rotations), axis=1)
+
+
+def _axis_spans(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """(..., 3) extent of ``points`` (h, 3) along each axis (column) of ``rotations``
+    (..., 3, 3)."""
+    axes = np.swapaxes(rotations, -1, -2)
+    return _spans(points, axes.reshape(-1, 3)).reshape(axes.shape[:-1])
 
 
 def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
@@ -553,7 +557,12 @@ def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, fl
 
 def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(D,) extent of ``points`` (h, 3) along each direction (D, 3)."""
-    proj = points @ dirs.T
+    # One product, reduced along whichever axis is longer: numpy reduces the long
+    # axis of a narrow array many times slower than a wide one (same values).
+    if len(dirs) < len(points):
+        proj = dirs @ points.T  # (D, h)
+        return proj.max(axis=1) - proj.min(axis=1)
+    proj = points @ dirs.T  # (h, D)
     return proj.max(axis=0) - proj.min(axis=0)
 
 
@@ -620,8 +629,7 @@ def _pattern_search_many(
             trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
         else:
             trial = rotations[:, None] @ table[levels]
-        flat = points @ trial.transpose(2, 0, 1, 3).reshape(3, -1)
-        vols = np.prod((flat.max(axis=0) - flat.min(axis=0)).reshape(len(active), -1, 3), axis=2)
+        vols = np.prod(_axis_spans(points, trial), axis=2)
         best = np.argmin(vols, axis=1)
         best_vol = vols[np.arange(len(active)), best]
         moved = best_vol < volumes[active] * (1 - 1e-12)
