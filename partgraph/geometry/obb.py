@@ -296,14 +296,15 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     # Coarse volumes rank basins only roughly: refine the best few together.
     top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
     rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
-    best = _descend(search, rotations[int(np.argmin(volumes))])
+    best = rotations[int(np.argmin(volumes))]
     if search is not full:
+        # The exact re-fits run on the full hull only: on the reduced one they
+        # barely move the box, and the full hull's pattern search undoes that.
         polish = full.points
         if len(polish) > POLISH_HULL_SIZE:
             polish = _reduced_hull(x, hull, POLISH_HULL_SIZE).points
         best, _ = _pattern_search(polish, best, _COARSE_LEVEL + 3)
-        best = _descend(full, best)
-    return best
+    return _descend(full, best)
 
 
 def _descend(data: _HullData, rotation: np.ndarray) -> np.ndarray:
@@ -655,12 +656,16 @@ _STEP_TABLE = _step_table()
 
 def _axis_refit(data: _HullData, rotation: np.ndarray) -> tuple[np.ndarray, float]:
     """Re-solve the exact 2-D rectangle about each box axis (all three at once),
-    keep the best if it lowers the volume, and repeat a few times."""
+    keep the best if it lowers the volume, and repeat a few times. The axis just
+    re-solved about (the new frame's third) already has its best rectangle, so
+    later rounds re-solve about the other two only."""
     volume = float(_volumes(data.points, rotation[None])[0])
+    axes = np.ascontiguousarray(rotation.T)
     for _ in range(4):
-        rotations, vols = _best_rectangles(data, np.ascontiguousarray(rotation.T))
+        rotations, vols = _best_rectangles(data, axes)
         best = int(np.argmin(vols))
         if not vols[best] < volume * (1 - 1e-9):
             break
         rotation, volume = right_handed(rotations[best]), float(vols[best])
+        axes = np.ascontiguousarray(rotation[:, :2].T)
     return rotation, volume
