@@ -436,14 +436,8 @@ def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
 
 def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """(B,) box volume of ``points`` (h, 3) in each frame of ``rotations`` (B, 3, 3)."""
-    return np.prod(_axis_spans(points, rotations), axis=1)
-
-
-def _axis_spans(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-    """(..., 3) extent of ``points`` (h, 3) along each axis (column) of ``rotations``
-    (..., 3, 3)."""
-    axes = np.swapaxes(rotations, -1, -2)
-    return _spans(points, axes.reshape(-1, 3)).reshape(axes.shape[:-1])
+    axes = np.swapaxes(rotations, -1, -2).reshape(-1, 3)  # every frame's axes as rows
+    return np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
 
 
 def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
@@ -616,30 +610,29 @@ def _pattern_search_many(
     rotations (S, 3, 3) and volumes (S,). Batching the starts shares the
     per-iteration overhead."""
     stop = _FINE_LEVEL if stop is None else stop
-    table = _STEP_TABLE if skew is None else skew @ _STEP_TABLE @ skew.T
+    table, axis_rows = (
+        (_STEP_TABLE, _STEP_AXIS_ROWS) if skew is None else _step_rows(skew @ _STEP_TABLE @ skew.T)
+    )
     rotations = np.array(rotations, dtype=np.float64)
     volumes = _volumes(points, rotations)
     levels = np.full(len(rotations), level)
     floor = level  # a successful move doubles the step, up to the starting one
-    count = len(rotations)
     for _ in range(400):
         active = np.flatnonzero(levels <= stop)
         if len(active) == 0:
             break
-        if len(active) < count:
-            trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
-        else:
-            trial = rotations[:, None] @ table[levels]
-        vols = np.prod(_axis_spans(points, trial), axis=2)
+        current, step = rotations[active], levels[active]
+        # Every trial frame's axes as rows (A * 26 * 3, 3), one product for all.
+        axes = axis_rows[step] @ current.transpose(0, 2, 1)
+        vols = np.prod(_spans(points, axes.reshape(-1, 3)).reshape(len(active), -1, 3), axis=2)
         best = np.argmin(vols, axis=1)
         best_vol = vols[np.arange(len(active)), best]
         moved = best_vol < volumes[active] * (1 - 1e-12)
         if moved.any():
             go = active[moved]
-            rotations[go] = trial[moved, best[moved]]
+            rotations[go] = current[moved] @ table[step[moved], best[moved]]
             volumes[go] = best_vol[moved]
-        levels[active] += np.where(moved, -1, 1)
-        np.maximum(levels, floor, out=levels)
+        levels[active] = np.maximum(step + np.where(moved, -1, 1), floor)
     # Products of many small rotations drift from orthogonality by rounding only.
     return nearest_rotation(rotations), volumes
 
@@ -651,7 +644,12 @@ def _step_table() -> np.ndarray:
     return axis_angle_to_matrix(_DIRS, steps[:, None])
 
 
-_STEP_TABLE = _step_table()
+def _step_rows(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``table`` (L, 26, 3, 3) and its frames' axes as rows (L, 26 * 3, 3)."""
+    return table, np.ascontiguousarray(table.swapaxes(-1, -2)).reshape(len(table), -1, 3)
+
+
+_STEP_TABLE, _STEP_AXIS_ROWS = _step_rows(_step_table())
 
 
 def _axis_refit(data: _HullData, rotation: np.ndarray) -> tuple[np.ndarray, float]:
