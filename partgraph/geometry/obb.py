@@ -76,6 +76,8 @@ POLISH_HULL_SIZE = 4000
 this size (finely tessellated curved parts, whose every vertex is on the hull); the
 exact re-fits that follow use every hull vertex."""
 
+_NEAR_HULL_SIZE = 200  # larger hulls: single-start pattern searches prune vertices
+_NEAR_WINDOW = 4  # candidates of a pruned pattern search serve a turn of this many steps
 _CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating calipers
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
@@ -591,9 +593,75 @@ def _pattern_search(
     stop: int | None = None,
     skew: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Local descent over rotations from one start (see :func:`_pattern_search_many`)."""
-    rotations, volumes = _pattern_search_many(points, rotation[None], level, stop, skew)
-    return rotations[0], float(volumes[0])
+    """Local descent over rotations from one start (see :func:`_pattern_search_many`).
+    On large hulls each trial extent is measured on the vertices that can be
+    extreme near the current frame only (:class:`_NearSpans`)."""
+    if len(points) <= _NEAR_HULL_SIZE:
+        rotations, volumes = _pattern_search_many(points, rotation[None], level, stop, skew)
+        return rotations[0], float(volumes[0])
+    stop = _FINE_LEVEL if stop is None else stop
+    table, axis_rows = (
+        (_STEP_TABLE, _STEP_AXIS_ROWS) if skew is None else _step_rows(skew @ _STEP_TABLE @ skew.T)
+    )
+    spans = _NearSpans(points)
+    rotation = np.array(rotation, dtype=np.float64)
+    volume = float(_volumes(points, rotation[None])[0])
+    step = level
+    for _ in range(400):
+        if step > stop:
+            break
+        angle = _STEP0 / 2.0**step
+        vols = spans.volumes(axis_rows[step] @ rotation.T, rotation, angle)
+        best = int(np.argmin(vols))
+        if vols[best] < volume * (1 - 1e-12):
+            rotation, volume = rotation @ table[step, best], float(vols[best])
+            spans.turned += angle
+            step = max(step - 1, level)
+        else:
+            step += 1
+    return nearest_rotation(rotation), volume
+
+
+class _NearSpans:
+    """Box extents along trial frames near a moving frame, measured on the hull
+    vertices (h, 3) that can be extreme there only.
+
+    A frame turned by at most ``phi`` radians from the anchor frame moves a
+    vertex's coordinate along an axis by at most ``phi * rho + phi**2 * r`` (``rho``
+    its distance from the axis, ``r`` from the origin), so only vertices that close
+    to a face of the anchor box can be extreme along that axis; the candidates are
+    chosen again once the frame has turned further than ``window`` from the anchor.
+    The extents are exactly those of all the vertices."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.square = np.einsum("ij,ij->i", points, points)
+        self.radius = float(np.sqrt(self.square.max()))
+        self.turned = np.inf  # radians turned since the anchor: none chosen yet
+        self.window = 0.0
+        self.near: list[np.ndarray] = []
+
+    def volumes(self, axes: np.ndarray, rotation: np.ndarray, angle: float) -> np.ndarray:
+        """(T,) box volumes of the trial frames whose axes are the rows of ``axes``
+        (T * 3, 3), each at most ``angle`` radians from ``rotation`` (3, 3)."""
+        if self.turned + angle > self.window:
+            self._anchor(rotation, _NEAR_WINDOW * angle)
+        extent = np.empty((len(axes) // 3, 3))
+        for a, near in enumerate(self.near):
+            proj = axes[a::3] @ near
+            extent[:, a] = proj.max(axis=1) - proj.min(axis=1)
+        return np.prod(extent, axis=1)
+
+    def _anchor(self, rotation: np.ndarray, window: float) -> None:
+        self.turned, self.window = 0.0, window
+        local = rotation.T @ self.points.T  # (3, h)
+        self.near = []
+        for row in local:
+            rho = np.sqrt(np.maximum(self.square - row**2, 0.0))
+            # Rounding of the projections is far below the 1e-9 margin.
+            slack = window * (rho + rho.max()) + (2 * window**2 + 1e-9) * self.radius
+            keep = (row >= row.max() - slack) | (row <= row.min() + slack)
+            self.near.append(self.points[keep].T)
 
 
 def _pattern_search_many(
