@@ -464,15 +464,45 @@ def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
         top = np.argsort(-family_area, kind="stable")[:_FLUSH_FAMILIES]
         firsts = firsts[top]
     axes = canon[np.sort(firsts)]
-    rotations, volumes = _best_rectangles(data, axes)
-    # Different flush faces often give the same box: keep distinct volumes only.
+    rotations, volumes = _best_rectangles_bounded(data, axes)
+    chosen = _distinct_least(volumes)
+    return [rotations[i] for i in chosen], [float(volumes[i]) for i in chosen]
+
+
+def _distinct_least(volumes: np.ndarray) -> list[int]:
+    """Indices of the ``_STARTS`` least finite volumes (K,) that differ by more than
+    1e-9 relative (different flush faces often give the same box), first on a tie."""
     chosen: list[int] = []
     for i in np.argsort(volumes, kind="stable"):
         if len(chosen) == _STARTS or not np.isfinite(volumes[i]):
             break
         if all(abs(volumes[i] - volumes[j]) > 1e-9 * volumes[j] for j in chosen):
             chosen.append(int(i))
-    return [rotations[i] for i in chosen], [float(volumes[i]) for i in chosen]
+    return chosen
+
+
+def _best_rectangles_bounded(
+    data: _HullData, axes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_best_rectangles` where only the ``_STARTS`` least distinct volumes
+    matter: the others may come back as inf (with identity frames). No rectangle is
+    smaller than the hull's shadow along its axis (half the sum over faces of area
+    times |normal . axis|), so an axis whose shadow box exceeds the ``_STARTS``-th
+    least volume found among the axes of least shadow box is not solved."""
+    shadow = 0.5 * (np.abs(axes @ data.normals.T) @ data.areas)
+    bound = shadow * _spans(data.points, axes) * (1 - 1e-6)  # margin for rounding
+    order = np.argsort(bound, kind="stable")
+    rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
+    volumes = np.full(len(axes), np.inf)
+    first = order[: max(_STARTS, len(axes) // 4)]
+    rotations[first], volumes[first] = _best_rectangles(data, axes[first])
+    least = _distinct_least(volumes)
+    worst = volumes[least[-1]] if len(least) == _STARTS else np.inf
+    rest = order[len(first) :]
+    rest = rest[bound[rest] <= worst]
+    if len(rest):
+        rotations[rest], volumes[rest] = _best_rectangles(data, axes[rest])
+    return rotations, volumes
 
 
 def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
