@@ -83,6 +83,7 @@ _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
 _STARTS = 2  # face-flush candidates refined by the local search
 _FLUSH_FAMILIES = 64  # most face directions a flush search tries (largest hull area first)
+_BOUNDED_AXES = 64  # flush searches with this many directions skip the hopeless ones
 _GRID_SIZE = 600  # global rotation grid evaluated for extra starts
 _GRID_STARTS = 2
 _RIDGE_ROUNDS = 2
@@ -488,7 +489,10 @@ def _best_rectangles_bounded(
     matter: the others may come back as inf (with identity frames). No rectangle is
     smaller than the hull's shadow along its axis (half the sum over faces of area
     times |normal . axis|), so an axis whose shadow box exceeds the ``_STARTS``-th
-    least volume found among the axes of least shadow box is not solved."""
+    least volume found among the axes of least shadow box is not solved (worth
+    its second call for many axes only)."""
+    if len(axes) < _BOUNDED_AXES:
+        return _best_rectangles(data, axes)
     shadow = 0.5 * (np.abs(axes @ data.normals.T) @ data.areas)
     bound = shadow * _spans(data.points, axes) * (1 - 1e-6)  # margin for rounding
     order = np.argsort(bound, kind="stable")
@@ -623,17 +627,14 @@ def _pattern_search(
     stop: int | None = None,
     skew: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Local descent over rotations from one start (see :func:`_pattern_search_many`).
-    On large hulls each trial extent is measured on the vertices that can be
-    extreme near the current frame only (:class:`_NearSpans`)."""
-    if len(points) <= _NEAR_HULL_SIZE:
-        rotations, volumes = _pattern_search_many(points, rotation[None], level, stop, skew)
-        return rotations[0], float(volumes[0])
+    """Local descent over rotations from one start (see :func:`_pattern_search_many`),
+    with a few numpy calls a step. On large hulls each trial extent is measured on
+    the vertices that can be extreme near the current frame only (:class:`_NearSpans`)."""
     stop = _FINE_LEVEL if stop is None else stop
     table, axis_rows = (
         (_STEP_TABLE, _STEP_AXIS_ROWS) if skew is None else _step_rows(skew @ _STEP_TABLE @ skew.T)
     )
-    spans = _NearSpans(points)
+    spans = _NearSpans(points) if len(points) > _NEAR_HULL_SIZE else None
     rotation = np.array(rotation, dtype=np.float64)
     volume = float(_volumes(points, rotation[None])[0])
     step = level
@@ -641,11 +642,16 @@ def _pattern_search(
         if step > stop:
             break
         angle = _STEP0 / 2.0**step
-        vols = spans.volumes(axis_rows[step] @ rotation.T, rotation, angle)
+        axes = axis_rows[step] @ rotation.T  # every trial frame's axes as rows
+        if spans is None:
+            vols = np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
+        else:
+            vols = spans.volumes(axes, rotation, angle)
         best = int(np.argmin(vols))
         if vols[best] < volume * (1 - 1e-12):
             rotation, volume = rotation @ table[step, best], float(vols[best])
-            spans.turned += angle
+            if spans is not None:
+                spans.turned += angle
             step = max(step - 1, level)
         else:
             step += 1
