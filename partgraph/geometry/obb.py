@@ -513,16 +513,17 @@ def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.
     """For each unit axis (K, 3): the frame (K, 3, 3) with that third axis and the
     minimum-area rectangle of the hull's projection, and its box volume (K,).
 
-    Large hulls: rotating calipers per axis, on the projection's 2-D hull (a few
-    hundred vertices even for a 40k-vertex hull, so the cost follows the
-    silhouette); small ones: every silhouette edge against every vertex at once."""
+    Large hulls: rotating calipers per axis, on the 2-D hull of the rim's
+    projection (a few hundred vertices even for a 40k-vertex hull, so the cost
+    follows the silhouette); small ones: every silhouette edge against every
+    vertex at once."""
     if len(data.points) <= _CALIPERS_HULL_SIZE:
         return _silhouette_rectangles(data, axes)
     rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
     volumes = np.full(len(axes), np.inf)
     heights = _spans(data.points, axes)
     for k, axis in enumerate(axes):
-        found = _min_rectangle(data.points, axis)
+        found = _min_rectangle(data.points[_rim(data, axis)], axis)
         if found is not None:
             u, area = found
             rotations[k] = np.stack([u, cross(axis, u), axis], axis=1)
@@ -562,6 +563,21 @@ def _silhouette_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarra
         rotations[kk] = np.stack([u[first], w[first], axes[kk]], axis=2)
         volumes[kk] = volume[first]
     return rotations, volumes
+
+
+def _rim(data: _HullData, axis: np.ndarray) -> np.ndarray:
+    """(h,) the hull vertices that can project onto the outline along the unit
+    ``axis`` (3,): the ends of the edges whose faces straddle it (one facing along
+    it or sideways, the other against it or sideways). A vertex extreme in a
+    direction orthogonal to the axis has such an edge: the direction is a
+    non-negative mix of its faces' normals, so they cannot all face one way; the
+    tolerance only adds vertices."""
+    facing = data.normals @ axis
+    a, b = facing[data.edge_faces[:, 0]], facing[data.edge_faces[:, 1]]
+    straddle = (np.minimum(a, b) <= 1e-9) & (np.maximum(a, b) >= -1e-9)
+    rim = np.zeros(len(data.points), dtype=bool)
+    rim[data.edges[straddle].ravel()] = True
+    return rim
 
 
 def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float] | None:
