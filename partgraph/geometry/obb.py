@@ -296,17 +296,19 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     rotations, volumes = _pattern_search_many(
         search.points, np.stack(starts), 0, stop=_COARSE_LEVEL - 1
     )
-    # Coarse volumes rank basins only roughly: refine the best few together.
-    top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
-    rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
-    best = rotations[int(np.argmin(volumes))]
-    if search is not full:
-        # The exact re-fits run on the full hull only: on the reduced one they
-        # barely move the box, and the full hull's pattern search undoes that.
+    if search is full:
+        # Coarse volumes rank basins only roughly: refine the best few together.
+        top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
+        rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
+        best = rotations[int(np.argmin(volumes))]
+    else:
+        # Large hulls: the fine descent and the exact re-fits run on the full hull
+        # only (refined on the reduced hull, the box comes out the same).
         polish = full.points
         if len(polish) > POLISH_HULL_SIZE:
             polish = _reduced_hull(x, hull, POLISH_HULL_SIZE).points
-        best, _ = _pattern_search(polish, best, _COARSE_LEVEL + 3)
+        start = rotations[int(np.argmin(volumes))]
+        best, _ = _pattern_search(polish, start, _COARSE_LEVEL + 3)
     return _descend(full, best)
 
 
