@@ -9,25 +9,34 @@ the vertex mean):
 
 1. candidates: for every distinct hull face normal, the box with one face flush to
    that hull face and the exact minimum-area rectangle in the orthogonal plane
-   (a side of that rectangle is collinear with a silhouette edge of the hull). If
-   the best of them has the hull's own volume the part is a box and that is the
-   optimum; otherwise the principal-axes frame and the best frames of a fixed
-   global grid of 600 rotations are added as starts (the regular tetrahedron's
-   optimum, its circumscribing cube, is flush with no hull face);
+   (a side of that rectangle is collinear with a silhouette edge of the hull).
+   With the full set of ``_FLUSH_FAMILIES`` directions, those whose shadow bound
+   (hull shadow area times height, never more than the box) exceeds the best two
+   volumes are not solved. If the best of them has the hull's own volume the part
+   is a box and that is the optimum; otherwise the principal-axes frame and the
+   best frames of a fixed global grid of 600 rotations are added as starts (the
+   regular tetrahedron's optimum, its circumscribing cube, is flush with no hull
+   face);
 2. local search: a pattern search over rotations (26 directions, the step halved
    on failure and doubled on success), batched over all starts (coarse), then
    over the best two (fine);
-3. polish: exact 2-D re-fits about each box axis while the volume drops; if no box
-   face is then flush with a hull face, a 1-D search along O'Rourke's edge-flush
-   families (two adjacent box faces each holding a hull edge) and a pattern pass in
-   a skewed frame follow the ridges the axis-aligned pattern stalls on;
-4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
-   reduced hull (the extreme vertices in a fixed set of directions) and the result
-   is polished on the full hull, or for very large ones (more than
-   ``POLISH_HULL_SIZE``) on the vertices extreme in directions within 12 degrees
-   of the found box's face normals (the only ones a small turn makes extreme; the
-   polish repeats from the result if it turned the box further); the extents
-   always come from the full hull, so containment never depends on the search.
+3. polish: exact 2-D re-fits about each box axis while the volume drops (after the
+   first round only about the two axes not just solved; on hulls of more than
+   ``_CALIPERS_HULL_SIZE`` vertices by rotating calipers on the rim, the vertices
+   whose faces straddle the axis, the only ones that can reach the outline); if
+   no box face is then flush with a hull face, a 1-D search along O'Rourke's
+   edge-flush families (two adjacent box faces each holding a hull edge) and a
+   pattern pass in a skewed frame follow the ridges the axis-aligned pattern
+   stalls on;
+4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) take the coarse search on
+   a reduced hull (the extreme vertices in a fixed set of directions); the fine
+   search (from step 0.1 / 2**6) and the polish run on the full hull, or the fine
+   search for very large ones (more than ``POLISH_HULL_SIZE``) on a reduced hull
+   of that size. On more than ``_NEAR_HULL_SIZE`` vertices a single-start pattern
+   search measures each extent on the vertices that a turn of the next few steps
+   can make extreme (a bound on how far a turn moves a vertex along an axis), so
+   its extents are those of all the vertices. The box's extents always come from
+   the full hull, so containment never depends on the search.
 
 Canonical frame (the same vertices always give the same 12 floats):
 
@@ -76,7 +85,7 @@ POLISH_HULL_SIZE = 4000
 this size (finely tessellated curved parts, whose every vertex is on the hull); the
 exact re-fits that follow use every hull vertex."""
 
-_NEAR_HULL_SIZE = 200  # larger hulls: single-start pattern searches prune vertices
+_NEAR_HULL_SIZE = 400  # larger hulls: single-start pattern searches prune vertices
 _NEAR_WINDOW = 4  # candidates of a pruned pattern search serve a turn of this many steps
 _CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating calipers
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
@@ -484,9 +493,7 @@ def _distinct_least(volumes: np.ndarray) -> list[int]:
     return chosen
 
 
-def _best_rectangles_bounded(
-    data: _HullData, axes: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _best_rectangles_bounded(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_best_rectangles` where only the ``_STARTS`` least distinct volumes
     matter: the others may come back as inf (with identity frames). No rectangle is
     smaller than the hull's shadow along its axis (half the sum over faces of area
