@@ -57,6 +57,8 @@ non-finite input raises ValueError.
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
@@ -246,7 +248,7 @@ def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> B
 
 class _HullData:
     """Hull vertices (h, 3), unique edges (E, 2) as vertex rows, the two faces of
-    each edge (E, 2) and unit face normals (F, 3)."""
+    each edge (E, 2), unit face normals (F, 3) and face areas (F,)."""
 
     def __init__(self, x: np.ndarray, hull: ConvexHull) -> None:
         rows = np.full(len(x), -1)
@@ -261,10 +263,13 @@ class _HullData:
         )
         self.edge_faces = np.stack([face, other], axis=1)
         self.normals = hull.equations[:, :3]
-        tri = hull.points[hull.simplices]
-        self.areas = 0.5 * np.linalg.norm(
-            np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1
-        )
+        self._hull = hull
+
+    @cached_property
+    def areas(self) -> np.ndarray:
+        """(F,) face areas (only many-faced hulls' flush searches use them)."""
+        tri = self._hull.points[self._hull.simplices]
+        return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
 def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
