@@ -29,10 +29,11 @@ the vertex mean):
    pattern pass in a skewed frame follow the ridges the axis-aligned pattern
    stalls on;
 4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) take the coarse search on
-   a reduced hull (the extreme vertices in a fixed set of directions); the fine
-   search (from step 0.1 / 2**6) and the polish run on the full hull, or the fine
-   search for very large ones (more than ``POLISH_HULL_SIZE``) on a reduced hull
-   of that size. On more than ``_NEAR_HULL_SIZE`` vertices a single-start pattern
+   a reduced hull (the extreme vertices in a fixed set of directions) and the
+   fine search there down to step 0.1 / 2**4 only; the rest of the fine search
+   (from step 0.1 / 2**6) and the polish run on the full hull, or the fine search
+   for very large ones (more than ``POLISH_HULL_SIZE``) on a reduced hull of that
+   size. On more than ``_NEAR_HULL_SIZE`` vertices a single-start pattern
    search measures each extent on the vertices that a turn of the next few steps
    can make extreme (a bound on how far a turn moves a vertex along an axis), so
    its extents are those of all the vertices. The box's extents always come from
@@ -104,6 +105,7 @@ _SKEW_LEVEL = 6  # first level of the skewed-frame pass
 _GRID_SEPARATION = 0.3  # radians between grid starts
 _STEP0 = 0.1  # first pattern-search step, radians; level k uses _STEP0 / 2**k
 _COARSE_LEVEL = 3  # coarse search stops below 0.1 / 8 rad; the fine search starts there
+_REDUCED_FINE_LEVEL = 4  # on a reduced hull the fine search ends with step 0.1 / 2**4 rad
 _FINE_LEVEL = 10  # fine search stops below 0.1 / 2**10 ~ 1e-4 rad (exact re-fits follow)
 
 
@@ -310,19 +312,19 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     rotations, volumes = _pattern_search_many(
         search.points, np.stack(starts), 0, stop=_COARSE_LEVEL - 1
     )
-    if search is full:
-        # Coarse volumes rank basins only roughly: refine the best few together.
-        top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
-        rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
-        best = rotations[int(np.argmin(volumes))]
-    else:
-        # Large hulls: the fine descent and the exact re-fits run on the full hull
-        # only (refined on the reduced hull, the box comes out the same).
+    # Coarse volumes rank basins only roughly: refine the best few together. On a
+    # reduced hull only while the step is coarse: the full hull's pattern search
+    # and re-fits take over from there (refined further on the reduced hull, the
+    # box comes out the same, more slowly).
+    top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
+    stop = None if search is full else _REDUCED_FINE_LEVEL
+    rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL, stop)
+    best = rotations[int(np.argmin(volumes))]
+    if search is not full:
         polish = full.points
         if len(polish) > POLISH_HULL_SIZE:
             polish = _reduced_hull(x, hull, POLISH_HULL_SIZE).points
-        start = rotations[int(np.argmin(volumes))]
-        best, _ = _pattern_search(polish, start, _COARSE_LEVEL + 3)
+        best, _ = _pattern_search(polish, best, _COARSE_LEVEL + 3)
     return _descend(full, best)
 
 
