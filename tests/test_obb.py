@@ -14,6 +14,7 @@ from scipy.optimize import minimize
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
+from partgraph.geometry import obb
 from partgraph.geometry.obb import (
     MIN_THICKNESS,
     MIN_THICKNESS_RATIO,
@@ -262,3 +263,49 @@ def test_a_given_hull_gives_the_box_of_the_points_themselves():
     own = fit_obb(points)
     assert box_contains(given, points, tol=1e-9)
     assert np.prod(given.size) == pytest.approx(np.prod(own.size), rel=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# Shortcuts of the search on large hulls give what the plain computation gives
+
+
+def _ellipsoid_hull(subdivisions: int, seed: int) -> np.ndarray:
+    """Centred vertices (h, 3) of a rotated ellipsoid, every one on its hull."""
+    rng = np.random.default_rng(seed)
+    pts = trimesh.creation.icosphere(subdivisions).vertices * [1.0, 0.6, 0.3]
+    pts = pts @ _random_rotation(rng).T
+    return pts - pts.mean(axis=0)
+
+
+def test_pruned_pattern_search_equals_the_plain_one(monkeypatch):
+    pts = _ellipsoid_hull(4, seed=5)  # 2562 vertices: pruned above obb._NEAR_HULL_SIZE
+    start = _random_rotation(np.random.default_rng(6))
+    for level in (3, 6):  # long walks re-choose the candidate vertices many times
+        pruned = obb._pattern_search(pts, start, level)
+        monkeypatch.setattr(obb, "_NEAR_HULL_SIZE", 10**9)
+        plain = obb._pattern_search(pts, start, level)
+        monkeypatch.undo()
+        assert pruned[1] == pytest.approx(plain[1], rel=1e-12)
+        np.testing.assert_allclose(pruned[0], plain[0], atol=1e-9)
+
+
+def test_rim_and_shadow_bound_give_the_rectangles_of_the_whole_hull():
+    pts = _ellipsoid_hull(4, seed=7)
+    data = obb._HullData(pts, ConvexHull(pts))
+    rng = np.random.default_rng(8)
+    for axis in rng.normal(size=(6, 3)):
+        axis /= np.linalg.norm(axis)
+        rim = obb._rim(data, axis)
+        assert rim.sum() < len(pts) / 4  # the outline's vertices only
+        on_rim = obb._min_rectangle(data.points[rim], axis)
+        whole = obb._min_rectangle(data.points, axis)
+        assert on_rim[1] == pytest.approx(whole[1], rel=1e-12)
+    small = _ellipsoid_hull(2, seed=9)  # 162 vertices, 320 face directions
+    data = obb._HullData(small, ConvexHull(small))
+    axes = data.normals[:64]
+    rot_b, vol_b = obb._best_rectangles_bounded(data, axes)
+    rot_a, vol_a = obb._best_rectangles(data, axes)
+    assert np.isinf(vol_b).sum() > 0  # some axes were not solved
+    least = obb._distinct_least(vol_a)
+    assert obb._distinct_least(vol_b) == least
+    np.testing.assert_allclose(vol_b[least], vol_a[least], rtol=1e-12)
