@@ -9,25 +9,35 @@ the vertex mean):
 
 1. candidates: for every distinct hull face normal, the box with one face flush to
    that hull face and the exact minimum-area rectangle in the orthogonal plane
-   (a side of that rectangle is collinear with a silhouette edge of the hull). If
-   the best of them has the hull's own volume the part is a box and that is the
-   optimum; otherwise the principal-axes frame and the best frames of a fixed
-   global grid of 600 rotations are added as starts (the regular tetrahedron's
-   optimum, its circumscribing cube, is flush with no hull face);
+   (a side of that rectangle is collinear with a silhouette edge of the hull).
+   With the full set of ``_FLUSH_FAMILIES`` directions, those whose shadow bound
+   (hull shadow area times height, never more than the box) exceeds the best two
+   volumes are not solved. If the best of them has the hull's own volume the part
+   is a box and that is the optimum; otherwise the principal-axes frame and the
+   best frames of a fixed global grid of 600 rotations are added as starts (the
+   regular tetrahedron's optimum, its circumscribing cube, is flush with no hull
+   face);
 2. local search: a pattern search over rotations (26 directions, the step halved
    on failure and doubled on success), batched over all starts (coarse), then
    over the best two (fine);
-3. polish: exact 2-D re-fits about each box axis while the volume drops; if no box
-   face is then flush with a hull face, a 1-D search along O'Rourke's edge-flush
-   families (two adjacent box faces each holding a hull edge) and a pattern pass in
-   a skewed frame follow the ridges the axis-aligned pattern stalls on;
-4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) are searched on a
-   reduced hull (the extreme vertices in a fixed set of directions) and the result
-   is polished on the full hull, or for very large ones (more than
-   ``POLISH_HULL_SIZE``) on the vertices extreme in directions within 12 degrees
-   of the found box's face normals (the only ones a small turn makes extreme; the
-   polish repeats from the result if it turned the box further); the extents
-   always come from the full hull, so containment never depends on the search.
+3. polish: exact 2-D re-fits about each box axis while the volume drops (after the
+   first round only about the two axes not just solved; on hulls of more than
+   ``_CALIPERS_HULL_SIZE`` vertices by rotating calipers on the rim, the vertices
+   whose faces straddle the axis, the only ones that can reach the outline); if
+   no box face is then flush with a hull face, a 1-D search along O'Rourke's
+   edge-flush families (two adjacent box faces each holding a hull edge) and a
+   pattern pass in a skewed frame follow the ridges the axis-aligned pattern
+   stalls on;
+4. large hulls (more than ``REDUCED_HULL_SIZE`` vertices) take the coarse search on
+   a reduced hull (the extreme vertices in a fixed set of directions) and the
+   fine search there down to step 0.1 / 2**4 only; the rest of the fine search
+   (from step 0.1 / 2**6) and the polish run on the full hull, or the fine search
+   for very large ones (more than ``POLISH_HULL_SIZE``) on a reduced hull of that
+   size. On more than ``_NEAR_HULL_SIZE`` vertices a single-start pattern
+   search measures each extent on the vertices that a turn of the next few steps
+   can make extreme (a bound on how far a turn moves a vertex along an axis), so
+   its extents are those of all the vertices. The box's extents always come from
+   the full hull, so containment never depends on the search.
 
 Canonical frame (the same vertices always give the same 12 floats):
 
@@ -47,6 +57,8 @@ non-finite input raises ValueError.
 """
 
 from __future__ import annotations
+
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -76,11 +88,14 @@ POLISH_HULL_SIZE = 4000
 this size (finely tessellated curved parts, whose every vertex is on the hull); the
 exact re-fits that follow use every hull vertex."""
 
+_NEAR_HULL_SIZE = 400  # larger hulls: single-start pattern searches prune vertices
+_NEAR_WINDOW = 4  # candidates of a pruned pattern search serve a turn of this many steps
 _CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating calipers
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
 _STARTS = 2  # face-flush candidates refined by the local search
 _FLUSH_FAMILIES = 64  # most face directions a flush search tries (largest hull area first)
+_BOUNDED_AXES = 64  # flush searches with this many directions skip the hopeless ones
 _GRID_SIZE = 600  # global rotation grid evaluated for extra starts
 _GRID_STARTS = 2
 _RIDGE_ROUNDS = 2
@@ -90,6 +105,7 @@ _SKEW_LEVEL = 6  # first level of the skewed-frame pass
 _GRID_SEPARATION = 0.3  # radians between grid starts
 _STEP0 = 0.1  # first pattern-search step, radians; level k uses _STEP0 / 2**k
 _COARSE_LEVEL = 3  # coarse search stops below 0.1 / 8 rad; the fine search starts there
+_REDUCED_FINE_LEVEL = 4  # on a reduced hull the fine search ends with step 0.1 / 2**4 rad
 _FINE_LEVEL = 10  # fine search stops below 0.1 / 2**10 ~ 1e-4 rad (exact re-fits follow)
 
 
@@ -105,7 +121,7 @@ def fit_obb(vertices: np.ndarray, hull: ConvexHull | None = None) -> Box:
     pts = _validated(vertices)
     origin = pts.mean(axis=0)
     x = pts - origin
-    scale = float(np.ptp(x, axis=0).max())
+    scale = float(np.ptp(x.T, axis=1).max())
     if scale == 0.0:
         return _canonical_box(origin, np.eye(3), x)
     hull = _hull(x, scale, hull)
@@ -212,8 +228,8 @@ def _min_area_rectangle_angle(points2d: np.ndarray) -> float:
 def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> Box:
     """Tight box of centred points ``x`` in ``rotation``'s frame, in canonical form."""
     rotation = nearest_rotation(rotation)
-    local = x @ rotation
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    local = rotation.T @ x.T  # (3, N): numpy reduces long contiguous rows far faster
+    lo, hi = local.min(axis=1), local.max(axis=1)
     size = hi - lo
     center = origin + rotation @ ((lo + hi) / 2)
     floor = max(MIN_THICKNESS_RATIO * float(size.max()), MIN_THICKNESS)
@@ -234,7 +250,7 @@ def _canonical_box(origin: np.ndarray, rotation: np.ndarray, x: np.ndarray) -> B
 
 class _HullData:
     """Hull vertices (h, 3), unique edges (E, 2) as vertex rows, the two faces of
-    each edge (E, 2) and unit face normals (F, 3)."""
+    each edge (E, 2), unit face normals (F, 3) and face areas (F,)."""
 
     def __init__(self, x: np.ndarray, hull: ConvexHull) -> None:
         rows = np.full(len(x), -1)
@@ -249,10 +265,13 @@ class _HullData:
         )
         self.edge_faces = np.stack([face, other], axis=1)
         self.normals = hull.equations[:, :3]
-        tri = hull.points[hull.simplices]
-        self.areas = 0.5 * np.linalg.norm(
-            np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1
-        )
+        self._hull = hull
+
+    @cached_property
+    def areas(self) -> np.ndarray:
+        """(F,) face areas (only many-faced hulls' flush searches use them)."""
+        tri = self._hull.points[self._hull.simplices]
+        return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
 def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
@@ -293,17 +312,20 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     rotations, volumes = _pattern_search_many(
         search.points, np.stack(starts), 0, stop=_COARSE_LEVEL - 1
     )
-    # Coarse volumes rank basins only roughly: refine the best few together.
+    # Coarse volumes rank basins only roughly: refine the best few together. On a
+    # reduced hull only while the step is coarse: the full hull's pattern search
+    # and re-fits take over from there (refined further on the reduced hull, the
+    # box comes out the same, more slowly).
     top = np.argsort(volumes, kind="stable")[:_FINE_STARTS]
-    rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL)
-    best = _descend(search, rotations[int(np.argmin(volumes))])
+    stop = None if search is full else _REDUCED_FINE_LEVEL
+    rotations, volumes = _pattern_search_many(search.points, rotations[top], _COARSE_LEVEL, stop)
+    best = rotations[int(np.argmin(volumes))]
     if search is not full:
         polish = full.points
         if len(polish) > POLISH_HULL_SIZE:
             polish = _reduced_hull(x, hull, POLISH_HULL_SIZE).points
         best, _ = _pattern_search(polish, best, _COARSE_LEVEL + 3)
-        best = _descend(full, best)
-    return best
+    return _descend(full, best)
 
 
 def _descend(data: _HullData, rotation: np.ndarray) -> np.ndarray:
@@ -331,14 +353,14 @@ def _flush_edges(data: _HullData, rotation: np.ndarray) -> list[np.ndarray] | No
     """Per box axis, unit directions (k, 3) of hull edges lying in one of the two
     box faces normal to it; None when some face holds two non-parallel edges
     (it is flush with a hull face)."""
-    local = data.points @ rotation
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    local = rotation.T @ data.points.T  # (3, h)
+    lo, hi = local.min(axis=1), local.max(axis=1)
     tol = _FLUSH_TOL * float((hi - lo).max())
     out = []
     for a in range(3):
         dirs = []
         for side in (lo[a], hi[a]):
-            on = np.abs(local[:, a] - side) <= tol
+            on = np.abs(local[a] - side) <= tol
             inside = on[data.edges[:, 0]] & on[data.edges[:, 1]]
             vec = data.points[data.edges[inside, 1]] - data.points[data.edges[inside, 0]]
             if len(vec) == 0:
@@ -435,10 +457,8 @@ def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
 
 def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """(B,) box volume of ``points`` (h, 3) in each frame of ``rotations`` (B, 3, 3)."""
-    # One (h, 3B) product: reducing along contiguous rows is far faster than (B, h, 3).
-    flat = points @ rotations.transpose(1, 0, 2).reshape(3, -1)
-    extent = (flat.max(axis=0) - flat.min(axis=0)).reshape(-1, 3)
-    return np.prod(extent, axis=1)
+    axes = np.swapaxes(rotations, -1, -2).reshape(-1, 3)  # every frame's axes as rows
+    return np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
 
 
 def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
@@ -463,31 +483,63 @@ def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
         top = np.argsort(-family_area, kind="stable")[:_FLUSH_FAMILIES]
         firsts = firsts[top]
     axes = canon[np.sort(firsts)]
-    rotations, volumes = _best_rectangles(data, axes)
-    # Different flush faces often give the same box: keep distinct volumes only.
+    rotations, volumes = _best_rectangles_bounded(data, axes)
+    chosen = _distinct_least(volumes)
+    return [rotations[i] for i in chosen], [float(volumes[i]) for i in chosen]
+
+
+def _distinct_least(volumes: np.ndarray) -> list[int]:
+    """Indices of the ``_STARTS`` least finite volumes (K,) that differ by more than
+    1e-9 relative (different flush faces often give the same box), first on a tie."""
     chosen: list[int] = []
     for i in np.argsort(volumes, kind="stable"):
         if len(chosen) == _STARTS or not np.isfinite(volumes[i]):
             break
         if all(abs(volumes[i] - volumes[j]) > 1e-9 * volumes[j] for j in chosen):
             chosen.append(int(i))
-    return [rotations[i] for i in chosen], [float(volumes[i]) for i in chosen]
+    return chosen
+
+
+def _best_rectangles_bounded(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_best_rectangles` where only the ``_STARTS`` least distinct volumes
+    matter: the others may come back as inf (with identity frames). No rectangle is
+    smaller than the hull's shadow along its axis (half the sum over faces of area
+    times |normal . axis|), so an axis whose shadow box exceeds the ``_STARTS``-th
+    least volume found among the axes of least shadow box is not solved (worth
+    its second call for many axes only)."""
+    if len(axes) < _BOUNDED_AXES:
+        return _best_rectangles(data, axes)
+    shadow = 0.5 * (np.abs(axes @ data.normals.T) @ data.areas)
+    bound = shadow * _spans(data.points, axes) * (1 - 1e-6)  # margin for rounding
+    order = np.argsort(bound, kind="stable")
+    rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
+    volumes = np.full(len(axes), np.inf)
+    first = order[: max(_STARTS, len(axes) // 4)]
+    rotations[first], volumes[first] = _best_rectangles(data, axes[first])
+    least = _distinct_least(volumes)
+    worst = volumes[least[-1]] if len(least) == _STARTS else np.inf
+    rest = order[len(first) :]
+    rest = rest[bound[rest] <= worst]
+    if len(rest):
+        rotations[rest], volumes[rest] = _best_rectangles(data, axes[rest])
+    return rotations, volumes
 
 
 def _best_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each unit axis (K, 3): the frame (K, 3, 3) with that third axis and the
     minimum-area rectangle of the hull's projection, and its box volume (K,).
 
-    Large hulls: rotating calipers per axis, on the projection's 2-D hull (a few
-    hundred vertices even for a 40k-vertex hull, so the cost follows the
-    silhouette); small ones: every silhouette edge against every vertex at once."""
+    Large hulls: rotating calipers per axis, on the 2-D hull of the rim's
+    projection (a few hundred vertices even for a 40k-vertex hull, so the cost
+    follows the silhouette); small ones: every silhouette edge against every
+    vertex at once."""
     if len(data.points) <= _CALIPERS_HULL_SIZE:
         return _silhouette_rectangles(data, axes)
     rotations = np.repeat(np.eye(3)[None], len(axes), axis=0)
     volumes = np.full(len(axes), np.inf)
     heights = _spans(data.points, axes)
     for k, axis in enumerate(axes):
-        found = _min_rectangle(data.points, axis)
+        found = _min_rectangle(data.points[_rim(data, axis)], axis)
         if found is not None:
             u, area = found
             rotations[k] = np.stack([u, cross(axis, u), axis], axis=1)
@@ -529,6 +581,21 @@ def _silhouette_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarra
     return rotations, volumes
 
 
+def _rim(data: _HullData, axis: np.ndarray) -> np.ndarray:
+    """(h,) the hull vertices that can project onto the outline along the unit
+    ``axis`` (3,): the ends of the edges whose faces straddle it (one facing along
+    it or sideways, the other against it or sideways). A vertex extreme in a
+    direction orthogonal to the axis has such an edge: the direction is a
+    non-negative mix of its faces' normals, so they cannot all face one way; the
+    tolerance only adds vertices."""
+    facing = data.normals @ axis
+    a, b = facing[data.edge_faces[:, 0]], facing[data.edge_faces[:, 1]]
+    straddle = (np.minimum(a, b) <= 1e-9) & (np.maximum(a, b) >= -1e-9)
+    rim = np.zeros(len(data.points), dtype=bool)
+    rim[data.edges[straddle].ravel()] = True
+    return rim
+
+
 def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float] | None:
     """(unit side direction (3,), area) of the minimum-area rectangle of ``points``
     (h, 3) projected along the unit ``axis``; None when the projection is collinear."""
@@ -553,7 +620,12 @@ def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, fl
 
 def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(D,) extent of ``points`` (h, 3) along each direction (D, 3)."""
-    proj = points @ dirs.T
+    # One product, reduced along whichever axis is longer: numpy reduces the long
+    # axis of a narrow array many times slower than a wide one (same values).
+    if len(dirs) < len(points):
+        proj = dirs @ points.T  # (D, h)
+        return proj.max(axis=1) - proj.min(axis=1)
+    proj = points @ dirs.T  # (h, D)
     return proj.max(axis=0) - proj.min(axis=0)
 
 
@@ -587,9 +659,77 @@ def _pattern_search(
     stop: int | None = None,
     skew: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
-    """Local descent over rotations from one start (see :func:`_pattern_search_many`)."""
-    rotations, volumes = _pattern_search_many(points, rotation[None], level, stop, skew)
-    return rotations[0], float(volumes[0])
+    """Local descent over rotations from one start (see :func:`_pattern_search_many`),
+    with a few numpy calls a step. On large hulls each trial extent is measured on
+    the vertices that can be extreme near the current frame only (:class:`_NearSpans`)."""
+    stop = _FINE_LEVEL if stop is None else stop
+    table, axis_rows = (
+        (_STEP_TABLE, _STEP_AXIS_ROWS) if skew is None else _step_rows(skew @ _STEP_TABLE @ skew.T)
+    )
+    spans = _NearSpans(points) if len(points) > _NEAR_HULL_SIZE else None
+    rotation = np.array(rotation, dtype=np.float64)
+    volume = float(_volumes(points, rotation[None])[0])
+    step = level
+    for _ in range(400):
+        if step > stop:
+            break
+        angle = _STEP0 / 2.0**step
+        axes = axis_rows[step] @ rotation.T  # every trial frame's axes as rows
+        if spans is None:
+            vols = np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
+        else:
+            vols = spans.volumes(axes, rotation, angle)
+        best = int(np.argmin(vols))
+        if vols[best] < volume * (1 - 1e-12):
+            rotation, volume = rotation @ table[step, best], float(vols[best])
+            if spans is not None:
+                spans.turned += angle
+            step = max(step - 1, level)
+        else:
+            step += 1
+    return nearest_rotation(rotation), volume
+
+
+class _NearSpans:
+    """Box extents along trial frames near a moving frame, measured on the hull
+    vertices (h, 3) that can be extreme there only.
+
+    A frame turned by at most ``phi`` radians from the anchor frame moves a
+    vertex's coordinate along an axis by at most ``phi * rho + phi**2 * r`` (``rho``
+    its distance from the axis, ``r`` from the origin), so only vertices that close
+    to a face of the anchor box can be extreme along that axis; the candidates are
+    chosen again once the frame has turned further than ``window`` from the anchor.
+    The extents are exactly those of all the vertices."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.square = np.einsum("ij,ij->i", points, points)
+        self.radius = float(np.sqrt(self.square.max()))
+        self.turned = np.inf  # radians turned since the anchor: none chosen yet
+        self.window = 0.0
+        self.near: list[np.ndarray] = []
+
+    def volumes(self, axes: np.ndarray, rotation: np.ndarray, angle: float) -> np.ndarray:
+        """(T,) box volumes of the trial frames whose axes are the rows of ``axes``
+        (T * 3, 3), each at most ``angle`` radians from ``rotation`` (3, 3)."""
+        if self.turned + angle > self.window:
+            self._anchor(rotation, _NEAR_WINDOW * angle)
+        extent = np.empty((len(axes) // 3, 3))
+        for a, near in enumerate(self.near):
+            proj = axes[a::3] @ near
+            extent[:, a] = proj.max(axis=1) - proj.min(axis=1)
+        return np.prod(extent, axis=1)
+
+    def _anchor(self, rotation: np.ndarray, window: float) -> None:
+        self.turned, self.window = 0.0, window
+        local = rotation.T @ self.points.T  # (3, h)
+        self.near = []
+        for row in local:
+            rho = np.sqrt(np.maximum(self.square - row**2, 0.0))
+            # Rounding of the projections is far below the 1e-9 margin.
+            slack = window * (rho + rho.max()) + (2 * window**2 + 1e-9) * self.radius
+            keep = (row >= row.max() - slack) | (row <= row.min() + slack)
+            self.near.append(self.points[keep].T)
 
 
 def _pattern_search_many(
@@ -606,31 +746,29 @@ def _pattern_search_many(
     rotations (S, 3, 3) and volumes (S,). Batching the starts shares the
     per-iteration overhead."""
     stop = _FINE_LEVEL if stop is None else stop
-    table = _STEP_TABLE if skew is None else skew @ _STEP_TABLE @ skew.T
+    table, axis_rows = (
+        (_STEP_TABLE, _STEP_AXIS_ROWS) if skew is None else _step_rows(skew @ _STEP_TABLE @ skew.T)
+    )
     rotations = np.array(rotations, dtype=np.float64)
     volumes = _volumes(points, rotations)
     levels = np.full(len(rotations), level)
     floor = level  # a successful move doubles the step, up to the starting one
-    count = len(rotations)
     for _ in range(400):
         active = np.flatnonzero(levels <= stop)
         if len(active) == 0:
             break
-        if len(active) < count:
-            trial = rotations[active, None] @ table[levels[active]]  # (A, 26, 3, 3)
-        else:
-            trial = rotations[:, None] @ table[levels]
-        flat = points @ trial.transpose(2, 0, 1, 3).reshape(3, -1)
-        vols = np.prod((flat.max(axis=0) - flat.min(axis=0)).reshape(len(active), -1, 3), axis=2)
+        current, step = rotations[active], levels[active]
+        # Every trial frame's axes as rows (A * 26 * 3, 3), one product for all.
+        axes = axis_rows[step] @ current.transpose(0, 2, 1)
+        vols = np.prod(_spans(points, axes.reshape(-1, 3)).reshape(len(active), -1, 3), axis=2)
         best = np.argmin(vols, axis=1)
         best_vol = vols[np.arange(len(active)), best]
         moved = best_vol < volumes[active] * (1 - 1e-12)
         if moved.any():
             go = active[moved]
-            rotations[go] = trial[moved, best[moved]]
+            rotations[go] = current[moved] @ table[step[moved], best[moved]]
             volumes[go] = best_vol[moved]
-        levels[active] += np.where(moved, -1, 1)
-        np.maximum(levels, floor, out=levels)
+        levels[active] = np.maximum(step + np.where(moved, -1, 1), floor)
     # Products of many small rotations drift from orthogonality by rounding only.
     return nearest_rotation(rotations), volumes
 
@@ -642,17 +780,26 @@ def _step_table() -> np.ndarray:
     return axis_angle_to_matrix(_DIRS, steps[:, None])
 
 
-_STEP_TABLE = _step_table()
+def _step_rows(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``table`` (L, 26, 3, 3) and its frames' axes as rows (L, 26 * 3, 3)."""
+    return table, np.ascontiguousarray(table.swapaxes(-1, -2)).reshape(len(table), -1, 3)
+
+
+_STEP_TABLE, _STEP_AXIS_ROWS = _step_rows(_step_table())
 
 
 def _axis_refit(data: _HullData, rotation: np.ndarray) -> tuple[np.ndarray, float]:
     """Re-solve the exact 2-D rectangle about each box axis (all three at once),
-    keep the best if it lowers the volume, and repeat a few times."""
+    keep the best if it lowers the volume, and repeat a few times. The axis just
+    re-solved about (the new frame's third) already has its best rectangle, so
+    later rounds re-solve about the other two only."""
     volume = float(_volumes(data.points, rotation[None])[0])
+    axes = np.ascontiguousarray(rotation.T)
     for _ in range(4):
-        rotations, vols = _best_rectangles(data, np.ascontiguousarray(rotation.T))
+        rotations, vols = _best_rectangles(data, axes)
         best = int(np.argmin(vols))
         if not vols[best] < volume * (1 - 1e-9):
             break
         rotation, volume = right_handed(rotations[best]), float(vols[best])
+        axes = np.ascontiguousarray(rotation[:, :2].T)
     return rotation, volume
