@@ -27,9 +27,10 @@ from partgraph.io.atomic import write_text_atomic
 
 BUILD_FORMAT = 4
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
-share their original's box frame, rotations tried first as half-turns; 4: surface
-moments summed by matrix products (rounding-level changes that can flip the tie-broken
-frames of symmetric parts, so equivalent symmetry params)."""
+share their original's box frame, rotations tried first as half-turns; 4: the faster
+box search (a few boxes of large hulls turn to another frame of equal or smaller
+volume) and surface moments by matrix products (rounding-level changes that can flip
+the tie-broken frames of symmetric parts, so equivalent symmetry params)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"
