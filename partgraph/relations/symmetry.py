@@ -190,7 +190,7 @@ def symmetry_params(
     (Plain float arithmetic: it runs for every symmetric pair.)"""
     t = tuple(translation.tolist())
     if kind == "TRANS_SYM":
-        return t
+        return _no_negative_zero(t)
     ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
     mid = vec3.scale(vec3.add(ca, cb), 0.5)
     if kind == "REF_SYM":
@@ -201,7 +201,7 @@ def symmetry_params(
             n = vec3.scale(n, -1.0)
         offset = vec3.dot(t, n) / 2.0  # the plane is n . x = offset
         point = vec3.sub(mid, vec3.scale(n, vec3.dot(n, mid) - offset))
-        return point + n
+        return _no_negative_zero(point + n)
     axis, angle = axis_angle_of(matrix.tolist())
     # Pivot: the solution of (I - R) p = t perpendicular to the axis,
     # p = (t + cot(angle / 2) axis x t) / 2 (t without its component along the axis),
@@ -210,7 +210,12 @@ def symmetry_params(
     cot = 1.0 / math.tan(angle / 2.0) if angle > 1e-9 else 0.0  # no turn: no pivot to find
     pivot = vec3.scale(vec3.add(across, vec3.scale(vec3.cross(axis, across), cot)), 0.5)
     pivot = vec3.add(pivot, vec3.scale(axis, vec3.dot(vec3.sub(mid, pivot), axis)))
-    return pivot + axis + (angle,)
+    return _no_negative_zero(pivot + axis + (angle,))
+
+
+def _no_negative_zero(values: tuple[float, ...]) -> tuple[float, ...]:
+    """The values with -0.0 written as 0.0 (a sign that only rounding chose)."""
+    return tuple(v + 0.0 for v in values)
 
 
 def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
