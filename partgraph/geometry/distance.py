@@ -25,6 +25,7 @@ import fcl
 import numpy as np
 
 from partgraph.errors import PartgraphError
+from partgraph.geometry import vec3
 from partgraph.geometry.hull import hull_points
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.geometry.rotation import cross
@@ -265,17 +266,9 @@ def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarra
 # Minimal enclosing sphere
 
 
-# The support sets below have at most 5 points: plain float arithmetic on tuples is
-# several times faster than numpy calls on arrays this small.
-Vec = tuple[float, float, float]
-
-
-def _sub(p: Vec, q: Vec) -> Vec:
-    return (p[0] - q[0], p[1] - q[1], p[2] - q[2])
-
-
-def _dot(p: Vec, q: Vec) -> float:
-    return p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+# The support sets below have at most 5 points: plain float arithmetic on tuples
+# (:mod:`partgraph.geometry.vec3`) is several times faster than numpy calls on arrays
+# this small.
 
 
 def _solve(gram: list[list[float]], rhs: list[float]) -> list[float] | None:
@@ -305,27 +298,27 @@ def _det(m: list[list[float]]) -> float:
     )
 
 
-def _circumsphere(points: list[Vec]) -> tuple[Vec, float] | None:
+def _circumsphere(points: list[vec3.Vec]) -> tuple[vec3.Vec, float] | None:
     """Smallest sphere through all of 1-4 points (centre in their affine hull), or
     None when they are affinely dependent (then a smaller subset decides)."""
     p0 = points[0]
     if len(points) == 1:
         return p0, 0.0
-    a = [_sub(p, p0) for p in points[1:]]
-    gram = [[_dot(u, v) for v in a] for u in a]
-    coeff = _solve(gram, [0.5 * _dot(u, u) for u in a])
+    a = [vec3.sub(p, p0) for p in points[1:]]
+    gram = [[vec3.dot(u, v) for v in a] for u in a]
+    coeff = _solve(gram, [0.5 * vec3.dot(u, u) for u in a])
     if coeff is None:
         return None
     center = tuple(p0[i] + sum(c * u[i] for c, u in zip(coeff, a, strict=True)) for i in range(3))
     return center, max(math.dist(p, center) for p in points)
 
 
-def _small_ball(support: list[Vec], new: Vec) -> tuple[list[Vec], Vec, float]:
+def _small_ball(support: list[vec3.Vec], new: vec3.Vec) -> tuple[list[vec3.Vec], vec3.Vec, float]:
     """Minimal ball of ``support`` (<= 4 points) plus ``new``, which must lie on its
     boundary; brute force over the subsets containing ``new``."""
     every = [*support, new]
     scale = max(max(p[i] for p in every) - min(p[i] for p in every) for i in range(3)) or 1.0
-    best: tuple[list[Vec], Vec, float] | None = None
+    best: tuple[list[vec3.Vec], vec3.Vec, float] | None = None
     for k in range(0, min(len(support), 3) + 1):
         for subset in itertools.combinations(support, k):
             chosen = [*subset, new]

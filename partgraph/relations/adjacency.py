@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from partgraph.geometry.distance import box_gaps, bvh_distance
+from partgraph.geometry.distance import box_gap, box_gaps, bvh_distance, faces_near_box
 from partgraph.relations.features import PartGeometry
 
 LARGE_CONTACT_FACES = 500
@@ -70,8 +70,8 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     of vertices bounds the distance from above, and only triangles within that
     bound of the other's box can hold the closest points: usually a few dozen, not
     the thousands within the threshold."""
-    near_a = a.faces_near(b.box, threshold)
-    near_b = b.faces_near(a.box, threshold) if near_a.any() else near_a[:0]
+    near_a = faces_near_box(a.mesh, b.box, threshold)
+    near_b = faces_near_box(b.mesh, a.box, threshold) if near_a.any() else near_a[:0]
     if not near_b.any():
         return None
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
@@ -82,7 +82,10 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
         if bound == 0.0:  # a shared point: the surfaces touch
             return 0.0
         if bound < threshold:
-            near_a, near_b = a.faces_near(b.box, bound), b.faces_near(a.box, bound)
+            near_a, near_b = (
+                faces_near_box(a.mesh, b.box, bound),
+                faces_near_box(b.mesh, a.box, bound),
+            )
     distance = bvh_distance(a.bvh_of(near_a), b.bvh_of(near_b))[0]
     return distance if distance < threshold else None
 
@@ -118,7 +121,7 @@ def adjacency_distance(
     """The exact distance when it is below ``threshold``, else None (not adjacent).
     ``gap``: the pair's :func:`sibling_gaps` entry when the caller has it."""
     if gap is None:
-        gap = max(sphere_gap(a, b), float(box_gaps([a.box], [b.box])[0]))
+        gap = max(sphere_gap(a, b), box_gap(a.box, b.box))
     if gap >= threshold:
         return None
     return distance_below(a, b, threshold)

@@ -22,7 +22,6 @@ from scipy.spatial import cKDTree
 from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
 from partgraph.geometry.distance import (
     bounding_sphere,
-    faces_near_box,
     mesh_bvh,
     segments_cross_triangles,
 )
@@ -36,6 +35,8 @@ from partgraph.geometry.obb import fit_obb
 from partgraph.geometry.rotation import principal_frame
 from partgraph.geometry.sampling import sample_surface
 from partgraph.hierarchy import Box, PartMesh
+
+_CROSSING_TRIES = 64  # hits tested in float64 per crossed_by call
 
 
 def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
@@ -57,9 +58,6 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     for k in range(3):
         second += (areas[:, None] * tri[:, k]).T @ tri[:, k]
     return total, centroid, second / (12.0 * total) - np.outer(centroid, centroid)
-
-
-_CROSSING_TRIES = 64  # hits tested in float64 per crossed_by call
 
 
 class PartGeometry:
@@ -237,11 +235,6 @@ class PartGeometry:
         faces = self.mesh.faces[hits["primitive_ids"].numpy()[hit].astype(np.int64)]
         triangles = self.mesh.vertices[faces]
         return bool(segments_cross_triangles(starts[hit], ends[hit], triangles).any())
-
-    def faces_near(self, box: Box, margin: float) -> np.ndarray:
-        """(F,) bool: the triangles that may lie within ``margin`` of ``box``
-        (:func:`~partgraph.geometry.distance.faces_near_box`)."""
-        return faces_near_box(self.mesh, box, margin)
 
     def bvh_of(self, faces: np.ndarray):
         """FCL collision object of only the triangles ``faces`` ((F,) bool, some True)
