@@ -4,7 +4,7 @@ anything unusual still reads (or fails) line by line."""
 import numpy as np
 import pytest
 
-from partgraph.io.obj import ObjParseError, parse_obj
+from partgraph.io.obj import ObjParseError, _block_parse, _parse_lines, parse_obj
 
 CASES = {
     "plain": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1.5e-3\nf 1 2 3\nf 1 3 4\n",
@@ -45,3 +45,31 @@ def test_every_layout_reads_the_same(name):
 def test_bad_files_name_the_line(text, message):
     with pytest.raises(ObjParseError, match=message):
         parse_obj(text, "part.obj")
+
+
+BLOCK_CASES = {
+    "header": "# made by a tool\n\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "no final newline": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3",
+    "crlf blocks": "v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3\r\n",
+    "exponents": "v -1e-3 2.5E+2 0\nv 1 0 0\nv 0 1 0\nf 3 2 1\n",
+    "comment in block": "v 0 0 0\n# moved\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "normals": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1 2 3\n",
+    "blank line at end": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n\n",
+}
+
+
+@pytest.mark.parametrize("name", sorted(BLOCK_CASES))
+def test_whole_block_reading_gives_what_the_line_reader_gives(name):
+    text = BLOCK_CASES[name]
+    lines = _parse_lines(text.splitlines(), "part.obj")
+    mesh = parse_obj(text)
+    assert np.array_equal(mesh.vertices, lines.vertices)
+    assert np.array_equal(mesh.faces, lines.faces)
+    # The block reader takes the plain layouts and leaves every other one alone.
+    plain = name in ("header", "no final newline", "crlf blocks", "exponents")
+    assert (_block_parse(text) is not None) == plain
+
+
+@pytest.mark.parametrize("text", ["v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", CASES["quad"]])
+def test_whole_block_reading_refuses_what_it_cannot_check(text):
+    assert _block_parse(text) is None

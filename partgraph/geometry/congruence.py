@@ -173,18 +173,20 @@ class CopyIndex:
 
     def __init__(self, tolerance: float = COPY_TOLERANCE) -> None:
         self.tolerance = tolerance
-        self._by_size: dict[tuple[int, int], list[_Entry]] = {}
+        self._by_size: dict[tuple[int, int], list[_Entry | tuple]] = {}
 
     def add(self, points: np.ndarray, value, faces: np.ndarray | None = None) -> None:
-        entry = _Entry(np.asarray(points, dtype=np.float64), value, faces)
-        self._by_size.setdefault(_size(points, faces), []).append(entry)
+        # Kept raw until a query of the same size comes: most sets never get one.
+        self._by_size.setdefault(_size(points, faces), []).append((points, value, faces))
 
     def find(self, points: np.ndarray, faces: np.ndarray | None = None):
         entries = self._by_size.get(_size(points, faces), [])
         if not entries:
             return None
         query = _Entry(np.asarray(points, dtype=np.float64), None, faces)
-        for entry in entries:
+        for k, entry in enumerate(entries):
+            if isinstance(entry, tuple):
+                entry = entries[k] = _Entry(np.asarray(entry[0], dtype=np.float64), *entry[1:])
             found = _match(entry, query, self.tolerance)
             if found is None:
                 continue

@@ -71,9 +71,46 @@ def _fast_parse(text: str) -> PartMesh | None:
     return PartMesh(coords.reshape(-1, 3), (indices - 1).reshape(-1, 3))
 
 
+def _block_parse(text: str) -> PartMesh | None:
+    """The commonest file of all, cheapest: comment lines, then only ``v x y z`` lines,
+    then only ``f a b c`` lines of positive indices in range (counted by their
+    letters, so each block is one :func:`numpy.fromstring` with no line split), or
+    None for anything else."""
+    first_face = text.find("\nf ")
+    first_vertex = 0 if text.startswith("v ") else text.find("\nv ") + 1
+    if first_face < 0 or (first_vertex == 0 and not text.startswith("v ")):
+        return None
+    header, vertices, faces = (
+        text[:first_vertex],
+        text[first_vertex : first_face + 1],
+        text[first_face + 1 :],
+    )
+    if any(line and not line.startswith("#") for line in header.split("\n")):
+        return None
+    rows = vertices.count("\n")
+    face_rows = faces.count("\n") + (not faces.endswith("\n"))
+    # One letter a line: every line of the block starts with it and no number holds one.
+    if vertices.count("v") != rows or vertices.count("\nv ") != rows - 1:
+        return None
+    if faces.count("f") != face_rows or faces.count("\nf ") != face_rows - 1 or "/" in faces:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            coords = np.fromstring(vertices.replace("v", " "), dtype=np.float64, sep=" ")
+            indices = np.fromstring(faces.replace("f", " "), dtype=np.int64, sep=" ")
+        except ValueError:
+            return None
+    if len(coords) != 3 * rows or len(indices) != 3 * face_rows:
+        return None
+    if not (indices.min() >= 1 and indices.max() <= rows):
+        return None
+    return PartMesh(coords.reshape(-1, 3), (indices - 1).reshape(-1, 3))
+
+
 def parse_obj(text: str, source: str = "<obj>") -> PartMesh:
     """Mesh from OBJ text: vertices (V, 3) float64, faces (F, 3) int64 (fan-triangulated)."""
-    return _fast_parse(text) or _parse_lines(text.splitlines(), source)
+    return _block_parse(text) or _fast_parse(text) or _parse_lines(text.splitlines(), source)
 
 
 def _parse_lines(lines: list[str], source: str) -> PartMesh:
