@@ -325,3 +325,30 @@ def test_pairs_of_copies_in_the_same_relative_position_share_one_fit(monkeypatch
     assert len(edges) == 10
     for e in edges:
         np.testing.assert_allclose(e.params, [0.0, 0.0, 0.5 * (e.part_b - e.part_a)], atol=1e-9)
+
+
+def test_pairs_between_two_classes_of_copies_share_fits_by_relative_position(monkeypatch):
+    """Alternating slats of two kinds (a bracket and a 3%-wider bracket), evenly spaced
+    to OBJ rounding (6 decimals): 28 pairs, but each pair of kinds and spacing is
+    fitted once (13 searches), and every pair gets what fitting it alone gives."""
+    import partgraph.relations.symmetry as symmetry
+
+    bracket = _bracket()
+    wider = PartMesh(bracket.vertices * np.array([1.03, 1.0, 1.0]), bracket.faces)
+    row = [
+        PartMesh(np.round(m.vertices + [0.0, 0.0, 0.37 * k], 6), m.faces)
+        for k, m in enumerate([bracket, wider] * 4)
+    ]
+    config = RelationConfig(types=("TRANS_SYM",))
+    calls = []
+    search = symmetry.fit_symmetry
+    monkeypatch.setattr(
+        symmetry, "fit_symmetry", lambda *args, **kw: calls.append(1) or search(*args, **kw)
+    )
+    edges = detect_sibling_relations(row, ["slat"] * 8, config)
+    assert len(calls) == 13
+    assert len(edges) == 28  # the wider bracket is within the threshold of a translation
+    for e in edges:
+        (alone,) = detect_sibling_relations([row[e.part_a], row[e.part_b]], ["slat"] * 2, config)
+        np.testing.assert_allclose(e.params, alone.params, atol=1e-5)
+        assert e.dist == pytest.approx(alone.dist, abs=1e-5)

@@ -39,9 +39,7 @@ from partgraph.relations.features import (
 )
 from partgraph.relations.symmetry import (
     FitSettings,
-    SymmetryFit,
     fit_copies,
-    fitting_error,
     relative_position,
     transform_from_params,
 )
@@ -117,26 +115,9 @@ def pair_relations(
         if kind not in config.types:
             continue
         fit = fit_copies(kind, a, b, threshold, config.fit, position)
-        if fit is not None and a.copy[0] is b.copy[0] and a is not b:
-            fit = _decided_on_the_pair(a, b, fit, threshold, config)
         if fit is not None and fit.error < threshold:
             found.append((kind, fit.params, fit.error))
     return found
-
-
-def _decided_on_the_pair(
-    a: PartGeometry, b: PartGeometry, fit: SymmetryFit, threshold: float, config: RelationConfig
-) -> SymmetryFit:
-    """A fit of two copies measured on their reference (``fitting_error``) holds for
-    the pair to twice their mismatch; closer than that to the threshold, the pair's
-    own dense error decides."""
-    margin = 2.0 * (a.copy_mismatch + b.copy_mismatch)
-    if abs(fit.error - threshold) > margin:
-        return fit
-    error = fitting_error(
-        a, b, fit.matrix, fit.translation, quantile=config.fit.quantile, dense=True, reuse=False
-    )
-    return SymmetryFit(fit.type, fit.matrix, fit.translation, fit.params, error)
 
 
 def _join_exact_copies(

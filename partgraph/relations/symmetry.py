@@ -286,11 +286,13 @@ def _pulled_back(
     return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
 
 
-def _motion_key(reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bytes:
-    """A motion of the reference onto itself, rounded (1e-9; translations relative to
-    its radius), as a dictionary key."""
+def _motion_key(
+    reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray, step: float = 1e-9
+) -> bytes:
+    """A motion of the reference onto itself, rounded (to ``step``; translations relative
+    to its radius), as a dictionary key."""
     values = np.concatenate([matrix.ravel(), translation / reference.radius])
-    return (np.rint(values * 1e9) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
+    return (np.rint(values / step) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
 
 
 def _measured_error(
@@ -516,15 +518,40 @@ def _candidates_for(
         yield pool[i][0], pool[i][1], float(scores[i])
 
 
-def relative_position(a: PartGeometry, b: PartGeometry) -> bytes | None:
-    """Key of ``C_a^-1 C_b`` for two copies a = C_a(r), b = C_b(r) of one reference r
-    (:func:`fit_copies`), or None when they are not copies of one part. Pairs with
-    equal keys are in the same relative position."""
-    reference, p_a, t_a = a.copy
-    if b.copy[0] is not reference:
-        return None
-    _, p_b, t_b = b.copy
-    return _motion_key(reference, p_a.T @ p_b, p_a.T @ (t_b - t_a))
+POSITION_STEP = 1e-5
+"""Rounding of relative positions (relative to the reference radius) that share a fit:
+coarser than the rounding of OBJ coordinates, so a row of copies spaced evenly in the
+file shares its fits; the actual difference enters the shared error's margin."""
+
+
+@dataclass(frozen=True)
+class RelativePosition:
+    """Where b sits relative to a, for a = C_a(r_a) and b = C_b(r_b) copies of references
+    r_a and r_b (:attr:`~partgraph.relations.features.PartGeometry.copy`; one part or
+    two): ``C_a^-1 C_b`` = (``matrix`` (3, 3), ``translation`` (3,)), and ``key``, b's
+    reference with that motion rounded to :data:`POSITION_STEP`."""
+
+    key: tuple[PartGeometry, bytes]
+    matrix: np.ndarray
+    translation: np.ndarray
+
+    def distance_to(self, other: RelativePosition) -> float:
+        """How far (shape units) b's reference moves between the two positions: a bound
+        from its bounding sphere, which holds every one of its vertices."""
+        reference = self.key[0]
+        reach = float(np.linalg.norm(reference.sphere_center)) + reference.radius
+        turn = float(np.linalg.norm(self.matrix - other.matrix))  # Frobenius >= spectral
+        return turn * reach + float(np.linalg.norm(self.translation - other.translation))
+
+
+def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
+    """The pair's :class:`RelativePosition`. Pairs with equal keys and the same r_a are in
+    the same relative position, to the rounding of the part files."""
+    reference_a, p_a, t_a = a.copy
+    reference_b, p_b, t_b = b.copy
+    matrix, translation = p_a.T @ p_b, p_a.T @ (t_b - t_a)
+    key = _motion_key(reference_a, matrix, translation, POSITION_STEP)
+    return RelativePosition((reference_b, key), matrix, translation)
 
 
 def fit_copies(
@@ -533,23 +560,29 @@ def fit_copies(
     b: PartGeometry,
     threshold: float,
     settings: FitSettings | None = None,
-    position: bytes | None = None,
+    position: RelativePosition | None = None,
 ) -> SymmetryFit | None:
-    """:func:`fit_symmetry` for two copies of one reference, shared between pairs in the
-    same relative position: with a = C_a(r) and b = C_b(r), pairs with equal
+    """:func:`fit_symmetry`, shared between pairs in the same relative position: with
+    a = C_a(r_a) and b = C_b(r_b), pairs with the same references and equal
     ``C_a^-1 C_b`` differ by one motion D (a' = D a, b' = D b), so ``D S D^-1`` fits
-    a' onto b' as S fits a onto b, of the same type and with the same error. Rows of
-    slats or a grid of legs then fit each spacing once, not each pair. ``position``:
-    the pair's :func:`relative_position` when the caller has it (one per pair, for
-    every type)."""
+    a' onto b' as S fits a onto b, of the same type and with the same error up to
+    the copies' mismatch and the difference of the positions. Rows of slats,
+    alternating slats of two widths or a grid of legs then fit each spacing once,
+    not each pair. ``position``: the pair's :func:`relative_position` when the
+    caller has it (one per pair, for every type).
+
+    A shared error holds for a pair to twice those differences
+    (:func:`_decided_on_the_pair`); closer than that to the threshold, the pair's
+    own dense error decides."""
+    settings = settings or FitSettings()
     position = position if position is not None else relative_position(a, b)
-    if position is None:
-        return fit_symmetry(kind, a, b, threshold, settings)
     reference, p_a, t_a = a.copy
-    key = ("fit", kind, position, round(threshold / reference.radius, 9))
+    key = ("fit", kind, *position.key, round(threshold / reference.radius, 9))
     memo = reference.motion_memo
     if key not in memo:
         fit = fit_symmetry(kind, a, b, threshold, settings)
+        # Between copies of one reference the error was measured on it; else on a and b.
+        measured = 0.0 if b.copy[0] is reference else a.copy_mismatch + b.copy_mismatch
         # Stored in the reference's frame: C_a^-1 S C_a.
         memo[key] = (
             None
@@ -558,16 +591,43 @@ def fit_copies(
                 p_a.T @ fit.matrix @ p_a,
                 p_a.T @ (fit.matrix @ t_a + fit.translation - t_a),
                 fit.error,
+                measured,
+                position,
             )
         )
-        return fit
+        if fit is None:
+            return None
+        return _decided_on_the_pair(a, b, fit, threshold, settings, measured)
     if memo[key] is None:
         return None
-    g_matrix, g_translation, error = memo[key]
+    g_matrix, g_translation, error, measured, shared = memo[key]
     matrix = p_a @ g_matrix @ p_a.T  # C_a G C_a^-1
     translation = p_a @ g_translation + t_a - matrix @ t_a
     params = symmetry_params(kind, matrix, translation, a, b)
-    return SymmetryFit(kind, matrix, translation, params, error)
+    fit = SymmetryFit(kind, matrix, translation, params, error)
+    off = measured + position.distance_to(shared)
+    return _decided_on_the_pair(a, b, fit, threshold, settings, off)
+
+
+def _decided_on_the_pair(
+    a: PartGeometry,
+    b: PartGeometry,
+    fit: SymmetryFit,
+    threshold: float,
+    settings: FitSettings,
+    off: float,
+) -> SymmetryFit:
+    """A fit whose error was measured on surfaces ``off`` (shape units) from a's and b's
+    references in their places (0: on a copy class's reference itself) holds for a
+    and b to twice that plus their own mismatch; closer than that to the threshold,
+    the pair's own dense error decides."""
+    margin = 2.0 * (a.copy_mismatch + b.copy_mismatch + off)
+    if abs(fit.error - threshold) > margin:
+        return fit
+    error = fitting_error(
+        a, b, fit.matrix, fit.translation, quantile=settings.quantile, dense=True, reuse=False
+    )
+    return SymmetryFit(fit.type, fit.matrix, fit.translation, fit.params, error)
 
 
 def fit_symmetry(
