@@ -37,6 +37,7 @@ from partgraph.geometry.sampling import sample_surface
 from partgraph.hierarchy import Box, PartMesh
 
 _CROSSING_TRIES = 64  # hits tested in float64 per crossed_by call
+_DIRECT_NEAREST = 400_000  # point-sample pairs above which nearest samples use the KD-tree
 
 
 def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
@@ -178,6 +179,24 @@ class PartGeometry:
     @cached_property
     def tree(self) -> cKDTree:
         return cKDTree(self.samples)
+
+    @cached_property
+    def _sample_norms(self) -> np.ndarray:
+        return np.einsum("ij,ij->i", self.samples, self.samples)
+
+    def nearest_samples(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (M,) and index (M,) of the sample nearest to each of points (M, 3).
+        Up to ``_DIRECT_NEAREST`` point-sample pairs, one pass over all samples (a
+        KD-tree query costs ~100 us a call here before its first point, more than a
+        pass over a few hundred samples for a few hundred points); the distance is
+        then measured to the sample found."""
+        if len(points) * len(self.samples) > _DIRECT_NEAREST:
+            return self.tree.query(points)
+        squared = points @ (-2.0 * self.samples.T)
+        squared += self._sample_norms
+        index = squared.argmin(axis=1)
+        diff = points - self.samples[index]
+        return np.sqrt(np.einsum("ij,ij->i", diff, diff)), index
 
     # -- exact queries ---------------------------------------------------
 

@@ -50,6 +50,7 @@ from partgraph.geometry.mesh import unique_rows
 from partgraph.geometry.rotation import (
     axis_angle_of,
     axis_angle_to_matrix,
+    cross,
     matrix_to_axis_angle,
     rotation_vector_to_matrix,
     signed_permutations,
@@ -365,12 +366,12 @@ def _sample_scores(
     trans = np.stack([t for _, t in transforms])
     n = len(transforms)
     fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
-    score = b.tree.query(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
+    score = b.nearest_samples(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
     if two_sided:
         inv_mats = np.transpose(mats, (0, 2, 1))
         inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans)
         bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
-        bwd = a.tree.query(bwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
+        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
         score = np.maximum(score, bwd)
     return score - np.sqrt(max(a.area, b.area) / len(a.samples))
 
@@ -406,7 +407,7 @@ def _icp_rows(
     """Linearised point-to-plane rows (K, 6) and residuals (K,) for a small motion
     ``x -> R (x - centre) + centre + delta`` (rotation vector, then delta)."""
     residual = np.einsum("ij,ij->i", points - targets, normals)
-    rows = np.hstack([np.cross(points - centre, normals), normals])
+    rows = np.hstack([cross(points - centre, normals), normals])
     return rows, residual
 
 
@@ -431,10 +432,10 @@ def refine(
     matrix, translation = _project(kind, matrix, translation)
     for _ in range(settings.icp_iterations):
         x = apply_transform(src_a, matrix, translation)
-        _, ia = b.tree.query(x)
+        _, ia = b.nearest_samples(x)
         rows_f, res_f = _icp_rows(x, b.samples[ia], b.normals[ia], centre)
         inv_m, inv_t = invert_transform(matrix, translation)
-        _, ib = a.tree.query(apply_transform(src_b, inv_m, inv_t))
+        _, ib = a.nearest_samples(apply_transform(src_b, inv_m, inv_t))
         # a's nearest planes, carried into b's space, against b's fixed samples.
         moved = apply_transform(a.samples[ib], matrix, translation)
         rows_b, res_b = _icp_rows(src_b, moved, a.normals[ib] @ matrix.T, centre)
