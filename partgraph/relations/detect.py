@@ -28,9 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from partgraph.errors import PartgraphError
-from partgraph.geometry.hull import hull_points
-from partgraph.geometry.mesh import clean_mesh
-from partgraph.hierarchy import EDGE_TYPES, Box, Edge, Part, PartMesh, Shape
+from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance, sibling_gaps
 from partgraph.relations.features import (
     PartGeometry,
@@ -196,14 +194,12 @@ def annotate_relations(
     subtree ``meshes`` (by part id, :func:`~partgraph.geometry.mesh.clean_subtree_meshes`)
     and the subtree ``hulls`` (part id -> hull vertices) when given. Deterministic."""
     config = config or RelationConfig()
-    prepared: dict[int, np.ndarray] = {}  # hull points of the children prepared so far
-    for parent in reversed(shape.parts()):  # children first, for their hulls
+    for parent in shape.parts():
         if len(parent.children) < 2:
             parent.edges = []
             continue
         children = parent.children
         labels = [c.label for c in children]
-        known = hulls if hulls is not None else {c.id: _hull_below(c, prepared) for c in children}
         try:
             parts = prepare_siblings(
                 [meshes[c.id] if meshes is not None else c.subtree_mesh() for c in children],
@@ -211,26 +207,11 @@ def annotate_relations(
                 config.samples,
                 config.seed,
                 [c.box for c in children],
-                [known.get(c.id) for c in children],
+                [hulls.get(c.id) for c in children] if hulls is not None else None,
             )
         except SiblingError as exc:
             child = children[exc.index]
             raise RelationError(
                 f"shape {shape.name}, part {child.id} ({child.full_label}): {exc}"
             ) from exc
-        found = zip(children, parts, strict=True)
-        prepared.update((c.id, p.hull_points) for c, p in found if p is not None)
         parent.edges = detect_from_geometry(parts, labels, config)
-
-
-def _hull_below(part: Part, prepared: Mapping[int, np.ndarray]) -> np.ndarray | None:
-    """The hull points of ``part``'s cleaned subtree mesh from its own cleaned vertices and
-    its children's hull points (``prepared``, by part id), or None when a child has none
-    (the hull is then taken from the whole cleaned subtree). The hull of a union is the
-    hull of its pieces' hulls: a parent's hull never needs every vertex below it."""
-    if not part.children or any(c.id not in prepared for c in part.children):
-        return None
-    pieces = [prepared[c.id] for c in part.children]
-    if part.mesh is not None:
-        pieces.append(clean_mesh(part.mesh).vertices)
-    return hull_points(np.concatenate(pieces))

@@ -101,21 +101,18 @@ class PartGeometry:
             self.copy = (self, np.eye(3), np.zeros(3))
             self.area, self.centroid, self._covariance = surface_moments(mesh)
             # One hull a part: the sphere and the hull measures depend on it only.
-            self.hull_points = hull_points(mesh.vertices) if hull is None else hull
-            center, radius = bounding_sphere(self.hull_points, on_hull=True)
+            self._hull_points = hull_points(mesh.vertices) if hull is None else hull
+            center, radius = bounding_sphere(self._hull_points, on_hull=True)
         else:
             reference, matrix, offset = self.copy = copy_of
             # A moved copy: every measure of the surface is the reference's, moved.
             self.area = reference.area
             self.centroid = matrix @ reference.centroid + offset
             self._covariance = matrix @ reference._covariance @ matrix.T
-            self.hull_points = reference.hull_points @ matrix.T + offset
+            self._hull_points = reference._hull_points @ matrix.T + offset
             center, radius = matrix @ reference.sphere_center + offset, reference.radius
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
-
-    hull_points: np.ndarray
-    """(H, 3) the vertices of the convex hull of the part's vertices."""
 
     copy: tuple[PartGeometry, np.ndarray, np.ndarray]
     """(reference, P, t): this part's surface is the reference's moved by ``x -> P x + t``
@@ -132,7 +129,7 @@ class PartGeometry:
     @cached_property
     def hull(self) -> HullMeasures:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
-        return self.copy[0].hull if self.is_copy else hull_measures(self.hull_points)
+        return self.copy[0].hull if self.is_copy else hull_measures(self._hull_points)
 
     @cached_property
     def box(self) -> Box:
