@@ -338,24 +338,25 @@ def _small_ball(support: list[vec3.Vec], new: vec3.Vec) -> tuple[list[vec3.Vec],
     return best
 
 
-def bounding_sphere(points: np.ndarray, on_hull: bool = False) -> tuple[np.ndarray, float]:
+def bounding_sphere(points: np.ndarray, hull_first: bool = True) -> tuple[np.ndarray, float]:
     """Exact minimal enclosing sphere of ``points`` (N, 3): centre (3,), radius.
 
     This radius is the project's **bounding-sphere radius** of a part (see the
-    module docstring). Works on the convex hull vertices; a pivoting scheme keeps a
-    support set of at most 4 points, repeatedly adds the farthest point and
-    re-solves the small problem exactly, so the radius grows strictly until every
-    point is inside (to 1e-12 of the point-set scale). Degenerate input (one point,
-    collinear, flat) is fine; an empty array raises ValueError. ``on_hull``: the
-    points are already a hull's vertices (:func:`~partgraph.geometry.hull.hull_points`),
-    so the hull is not computed again.
+    module docstring). A pivoting scheme keeps a support set of at most 4 points,
+    repeatedly adds the farthest point and re-solves the small problem exactly, so
+    the radius grows strictly until every point is inside (to 1e-12 of the
+    point-set scale). ``hull_first``: search only the convex hull's vertices, the
+    only points that can be on the sphere; False searches the points as given
+    (their hull vertices already, or any set when a hull would cost more than the
+    search's few passes over it: the same sphere up to rounding). Degenerate input
+    (one point, collinear, flat) is fine; an empty array raises ValueError.
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         raise ValueError("bounding_sphere of an empty point set")
     if not np.all(np.isfinite(pts)):
         raise ValueError("bounding_sphere: points must be finite")
-    candidates = pts if on_hull else hull_points(pts)  # only hull vertices can be on it
+    candidates = hull_points(pts) if hull_first else pts
     scale = float(np.ptp(candidates, axis=0).max()) or 1.0
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.

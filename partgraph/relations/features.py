@@ -25,7 +25,7 @@ from partgraph.geometry.distance import (
     mesh_bvh,
     segments_cross_triangles,
 )
-from partgraph.geometry.hull import HullMeasures, hull_measures, hull_points
+from partgraph.geometry.hull import HullMeasures, hull_measures
 from partgraph.geometry.mesh import (
     clean_mesh,
     remove_unreferenced_vertices,
@@ -100,16 +100,17 @@ class PartGeometry:
         if copy_of is None:
             self.copy = (self, np.eye(3), np.zeros(3))
             self.area, self.centroid, self._covariance = surface_moments(mesh)
-            # One hull a part: the sphere and the hull measures depend on it only.
-            self._hull_points = hull_points(mesh.vertices) if hull is None else hull
-            center, radius = bounding_sphere(self._hull_points, on_hull=True)
+            # The sphere and the hull measures depend on the hull only; the sphere's
+            # search is exact on all vertices too, and cheaper there than a new hull.
+            self._hull_points = hull
+            points = mesh.vertices if hull is None else hull
+            center, radius = bounding_sphere(points, hull_first=False)
         else:
             reference, matrix, offset = self.copy = copy_of
             # A moved copy: every measure of the surface is the reference's, moved.
             self.area = reference.area
             self.centroid = matrix @ reference.centroid + offset
             self._covariance = matrix @ reference._covariance @ matrix.T
-            self._hull_points = reference._hull_points @ matrix.T + offset
             center, radius = matrix @ reference.sphere_center + offset, reference.radius
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
@@ -129,7 +130,10 @@ class PartGeometry:
     @cached_property
     def hull(self) -> HullMeasures:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
-        return self.copy[0].hull if self.is_copy else hull_measures(self._hull_points)
+        if self.is_copy:
+            return self.copy[0].hull
+        given = self._hull_points
+        return hull_measures(self.mesh.vertices if given is None else given)
 
     @cached_property
     def box(self) -> Box:
@@ -367,7 +371,8 @@ def prepare_part(
 
     ``box`` is the part's fitted box and ``hull`` (H, 3) its vertices' convex hull
     vertices (:func:`~partgraph.geometry.hull.hull_points`) when the caller already
-    has them (the dataset pipeline does); otherwise they are computed here.
+    has them (the dataset pipeline does); otherwise the sphere is found on all the
+    vertices, and the hull is computed only if the symmetry pre-filter needs it.
     ``samples`` surface samples with normals are drawn with ``seed`` when first needed.
     """
     cleaned = _cleaned(mesh)
