@@ -63,6 +63,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from partgraph.geometry.mesh import triangle_areas
 from partgraph.geometry.rotation import (
     axis_angle_to_matrix,
     cross,
@@ -270,8 +271,7 @@ class _HullData:
     @cached_property
     def areas(self) -> np.ndarray:
         """(F,) face areas (only many-faced hulls' flush searches use them)."""
-        tri = self._hull.points[self._hull.simplices]
-        return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        return triangle_areas(self._hull.points, self._hull.simplices)
 
 
 def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:

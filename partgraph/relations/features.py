@@ -102,7 +102,7 @@ class PartGeometry:
             self.area, self.centroid, self._covariance = surface_moments(mesh)
             # The sphere and the hull measures depend on the hull only; the sphere's
             # search is exact on all vertices too, and cheaper there than a new hull.
-            self._hull_points = hull
+            self._given_hull = hull
             points = mesh.vertices if hull is None else hull
             center, radius = bounding_sphere(points, hull_first=False)
         else:
@@ -132,7 +132,7 @@ class PartGeometry:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
         if self.is_copy:
             return self.copy[0].hull
-        given = self._hull_points
+        given = self._given_hull
         return hull_measures(self.mesh.vertices if given is None else given)
 
     @cached_property
