@@ -115,6 +115,31 @@ def test_five_leg_star_base_rotations():
         assert _maps_onto("ROT_SYM", edge.params, legs[i], legs[j])
 
 
+def test_a_ring_of_legs_is_searched_once_then_turns_about_the_axis_found(monkeypatch):
+    """Five legs of a swivel base: the first pair's search finds the vertical axis, and
+    the other nine pairs are rotations about it found without a search, each mapping
+    its legs onto each other."""
+    import partgraph.relations.symmetry as symmetry
+
+    arm = _box([0.30, 0.04, 0.06], [0.2, 0.0, 0.0])
+    caster = _box([0.05, 0.08, 0.05], [0.33, -0.05, 0.0])
+    leg = _mesh(trimesh.util.concatenate([arm, caster]))
+    up = np.array([0.0, 1.0, 0.0])
+    legs = [_moved(leg, axis_angle_rotation(up, 2 * np.pi * k / 5), np.zeros(3)) for k in range(5)]
+    searches = []
+    search = symmetry._candidates_for
+    monkeypatch.setattr(
+        symmetry, "_candidates_for", lambda *args: searches.append(1) or search(*args)
+    )
+    edges = detect_sibling_relations(legs, ["leg"] * 5, RelationConfig(types=("ROT_SYM",)))
+    assert len(searches) == 1
+    assert len(edges) == 10
+    for e in edges:
+        assert abs(np.asarray(e.params[3:6]) @ up) == pytest.approx(1.0)
+        assert min(abs(e.params[6] - np.radians(a)) for a in (72, 144)) < 1e-6
+        assert _maps_onto("ROT_SYM", e.params, legs[e.part_a], legs[e.part_b])
+
+
 def test_translated_slats():
     slat = _mesh(trimesh.creation.cylinder(radius=0.015, height=0.5, sections=24))
     slats = [_moved(slat, np.eye(3), np.array([0.12 * k, 0.3, -0.2])) for k in range(4)]

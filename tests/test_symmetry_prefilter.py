@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from partgraph.geometry.hull import hull_measures
+from partgraph.geometry.hull import directional_widths, hull_measures, may_be_translates
 from partgraph.hierarchy import PartMesh
 from partgraph.relations.detect import (
     RelationConfig,
     could_be_symmetric,
+    could_be_translated,
     detect_sibling_relations,
 )
 from partgraph.relations.features import pair_threshold, prepare_part
@@ -64,6 +65,32 @@ def test_hull_bounds_never_reject_a_pair_within_the_distance(seed):
     rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     moved = moved @ rotation.T + rng.normal(size=3)
     assert hull_measures(points).may_be_within(hull_measures(moved), r)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_width_bound_never_rejects_a_translate_within_the_distance(seed):
+    """Soundness of the translation pre-filter: vertices moved by at most r, then
+    translated, are never rejected at r; turned a quarter, a flat bar is."""
+    rng = np.random.default_rng(seed)
+    points = rng.normal(size=(int(rng.integers(1, 200)), 3)) * rng.uniform(0.1, 2.0, size=3)
+    r = float(rng.uniform(0.001, 0.2))
+    moved = points + r * rng.uniform(0.0, 1.0, size=(len(points), 1)) * _unit(rng, len(points))
+    moved += rng.normal(size=3)
+    assert may_be_translates(directional_widths(points), directional_widths(moved), r)
+    bar = np.array([[x, y, 0.0] for x in (0.0, 1.0) for y in (0.0, 0.1)])
+    turned = bar[:, [1, 0, 2]] + rng.normal(size=3)
+    assert not may_be_translates(directional_widths(bar), directional_widths(turned), 0.1)
+
+
+def test_a_turned_copy_skips_the_translation_search_and_keeps_its_rotation():
+    board = _board(0.147, 0.0)
+    turned = PartMesh(board.vertices[:, [1, 0, 2]] + [0.8, 0.0, 0.0], board.faces)
+    a, b = prepare_part(board), prepare_part(turned)
+    threshold = pair_threshold(a, b)
+    assert could_be_symmetric(a, b, threshold)
+    assert not could_be_translated(a, b, threshold)
+    edges = detect_sibling_relations([board, turned], ["slat", "slat"], RelationConfig())
+    assert {e.type for e in edges} == {"ROT_SYM"}  # a quarter turn, no mirror, no shift
 
 
 def _unit(rng: np.random.Generator, count: int) -> np.ndarray:

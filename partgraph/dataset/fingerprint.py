@@ -25,7 +25,7 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 5
+BUILD_FORMAT = 6
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
 share their original's box frame, rotations tried first as half-turns; 4: the faster
 box search (a few boxes of large hulls turn to another frame of equal or smaller
@@ -33,7 +33,9 @@ volume) and surface moments by matrix products (rounding-level changes that can 
 the tie-broken frames of symmetric parts, so equivalent symmetry params); 5: fits
 shared between copies of two different parts and between placements equal to 1e-5
 (params of shared fits move at the rounding of the part files; a pair may take an
-equivalent transform of equal error, such as another half-turn axis)."""
+equivalent transform of equal error, such as another half-turn axis); 6: rotations about
+an axis found between other siblings tried before a search (a ring of legs may take the
+other of two equivalent turns) and translations pre-filtered by directional widths."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

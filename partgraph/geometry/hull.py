@@ -13,6 +13,11 @@ distance r), the hull of each lies in the other's hull grown by r, so these hold
 both ways. A pair that violates one of them at r = threshold cannot be within the
 threshold: a sound pre-filter for the symmetry tests. All three are invariant
 under rigid motions and mirrors, and depend on the surface only through its hull.
+
+A translation keeps directions: the hull's width along any fixed direction d (the
+range of ``x . d`` over its vertices) then changes by at most 2 r, for the support
+function in d and in -d each moves by at most r. :func:`directional_widths` measures
+them along :data:`WIDTH_DIRECTIONS`, a sound pre-filter for translational symmetry.
 """
 
 from __future__ import annotations
@@ -39,6 +44,47 @@ class HullMeasures:
         """False when no two shapes with these hulls are within Hausdorff distance
         ``r`` of each other (after any rigid motion); True otherwise (maybe)."""
         return _fits_in(self, other, r) and _fits_in(other, self, r)
+
+
+_SQRT2, _SQRT3 = math.sqrt(0.5), math.sqrt(1.0 / 3.0)
+WIDTH_DIRECTIONS = np.array(
+    [
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [_SQRT2, _SQRT2, 0.0],
+        [_SQRT2, -_SQRT2, 0.0],
+        [_SQRT2, 0.0, _SQRT2],
+        [_SQRT2, 0.0, -_SQRT2],
+        [0.0, _SQRT2, _SQRT2],
+        [0.0, _SQRT2, -_SQRT2],
+        [_SQRT3, _SQRT3, _SQRT3],
+        [_SQRT3, _SQRT3, -_SQRT3],
+        [_SQRT3, -_SQRT3, _SQRT3],
+        [-_SQRT3, _SQRT3, _SQRT3],
+    ]
+)
+"""(13, 3) unit directions of :func:`directional_widths`: the world axes, the face
+diagonals and the body diagonals of the unit cube (one of each +-pair)."""
+
+
+def directional_widths(points: np.ndarray) -> np.ndarray:
+    """(13,) widths (shape units) of points (N, 3) along :data:`WIDTH_DIRECTIONS`: the
+    range of ``x . d``, the same for the points, their hull and any surface with
+    these vertices."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(x) == 0:
+        raise ValueError("directional_widths: no points")
+    projected = WIDTH_DIRECTIONS @ x.T  # (13, N): contiguous rows reduce fast
+    return projected.max(axis=1) - projected.min(axis=1)
+
+
+def may_be_translates(widths_a: np.ndarray, widths_b: np.ndarray, r: float) -> bool:
+    """False when no translation maps a shape with :func:`directional_widths`
+    ``widths_a`` within Hausdorff distance ``r`` of one with ``widths_b``; True
+    otherwise (maybe). The relative slack of 1e-9 absorbs rounding, as below."""
+    gap = np.abs(np.asarray(widths_a) - np.asarray(widths_b)).max()
+    return bool(gap <= 2.0 * r * (1.0 + 1e-9) + 1e-12)
 
 
 def _fits_in(inner: HullMeasures, outer: HullMeasures, r: float) -> bool:

@@ -14,7 +14,7 @@ Rules (StructureNet paper; docs/format.md section 2.4 for the params):
   (shape units; :func:`partgraph.relations.symmetry.fitting_error`). By default
   only children with the same label are tested (``same_label_only``). Pairs are
   dropped before any fit only by necessary conditions of this rule
-  (:func:`could_be_symmetric`).
+  (:func:`could_be_symmetric`, and :func:`could_be_translated` for translations).
 
 Edges come sorted by (part_a, part_b, type in :data:`EDGE_TYPES` order), so the
 output is deterministic. Children without geometry get no edges.
@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from partgraph.errors import PartgraphError
+from partgraph.geometry.hull import may_be_translates
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance, sibling_gaps
 from partgraph.relations.features import (
@@ -91,15 +92,25 @@ def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bo
     return a.hull.may_be_within(b.hull, threshold)
 
 
+def could_be_translated(a: PartGeometry, b: PartGeometry, threshold: float) -> bool:
+    """Sound pre-filter of translations: False only when no translation maps a within
+    ``threshold`` of b both ways, because their widths along some fixed direction
+    differ by more than twice that (:func:`~partgraph.geometry.hull.may_be_translates`):
+    turned or mirrored copies (a ring of legs, left and right arms) skip the search."""
+    return may_be_translates(a.widths, b.widths, threshold)
+
+
 def pair_relations(
     a: PartGeometry,
     b: PartGeometry,
     test_symmetry: bool,
     config: RelationConfig,
     gap: float | None = None,
+    axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> list[tuple[str, tuple[float, ...], float]]:
     """(type, params, dist) of every relation that holds from part a to part b;
-    ``gap``: a lower bound of their surface distance (:func:`sibling_gaps`), if known."""
+    ``gap``: a lower bound of their surface distance (:func:`sibling_gaps`), if known;
+    ``axes``: rotation axes found between other siblings (:func:`fit_symmetry`)."""
     found = []
     if "ADJ" in config.types:
         distance = adjacency_distance(a, b, pair_threshold(a, b, config.adj_ratio), gap)
@@ -114,7 +125,9 @@ def pair_relations(
     for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first
         if kind not in config.types:
             continue
-        fit = fit_copies(kind, a, b, threshold, config.fit, position)
+        if kind == "TRANS_SYM" and not could_be_translated(a, b, threshold):
+            continue
+        fit = fit_copies(kind, a, b, threshold, config.fit, position, axes)
         if fit is not None and fit.error < threshold:
             found.append((kind, fit.params, fit.error))
     return found
@@ -141,11 +154,35 @@ def _join_exact_copies(
                 return
 
 
+MAX_KNOWN_AXES = 8
+"""Rotation axes a parent's sibling pairs remember for later pairs (the first found)."""
+
+
+def _remember_axes(
+    axes: list[tuple[np.ndarray, np.ndarray]],
+    found: list[tuple[str, tuple[float, ...], float]],
+    scale: float,
+) -> None:
+    """Add the axis line of every rotation found that is not known yet (same direction
+    up to sign and through the same points, to 1e-9 of ``scale``)."""
+    for kind, params, _ in found:
+        if kind != "ROT_SYM" or len(axes) >= MAX_KNOWN_AXES:
+            continue
+        pivot, axis = np.array(params[:3]), np.array(params[3:6])
+        if not any(
+            abs(abs(float(axis @ u)) - 1.0) <= 1e-9
+            and np.linalg.norm(np.cross(pivot - p, u)) <= 1e-9 * scale
+            for p, u in axes
+        ):
+            axes.append((pivot, axis))
+
+
 def detect_from_geometry(
     parts: list[PartGeometry | None], labels: list[str], config: RelationConfig
 ) -> list[Edge]:
     """Edges between prepared parts (None: a part without geometry, no edges)."""
     edges = []
+    axes: list[tuple[np.ndarray, np.ndarray]] = []
     gaps = sibling_gaps(parts) if "ADJ" in config.types else None
     for i in range(len(parts)):
         for j in range(i + 1, len(parts)):
@@ -153,7 +190,8 @@ def detect_from_geometry(
                 continue
             symmetric = not config.same_label_only or labels[i] == labels[j]
             gap = float(gaps[i, j]) if gaps is not None else None
-            found = pair_relations(parts[i], parts[j], symmetric, config, gap)
+            found = pair_relations(parts[i], parts[j], symmetric, config, gap, axes)
+            _remember_axes(axes, found, max(parts[i].radius, parts[j].radius))
             edges.extend(Edge(i, j, kind, params, dist) for kind, params, dist in found)
             _join_exact_copies(parts, i, j, found, config)
     order = {t: k for k, t in enumerate(EDGE_TYPES)}

@@ -25,7 +25,7 @@ from partgraph.geometry.distance import (
     mesh_bvh,
     segments_cross_triangles,
 )
-from partgraph.geometry.hull import HullMeasures, hull_measures
+from partgraph.geometry.hull import HullMeasures, directional_widths, hull_measures
 from partgraph.geometry.mesh import (
     clean_mesh,
     remove_unreferenced_vertices,
@@ -134,6 +134,13 @@ class PartGeometry:
             return self.copy[0].hull
         given = self._given_hull
         return hull_measures(self.mesh.vertices if given is None else given)
+
+    @cached_property
+    def widths(self) -> np.ndarray:
+        """(13,) :func:`~partgraph.geometry.hull.directional_widths` of the surface
+        (translational-symmetry pre-filter), on the given hull when there is one."""
+        given = None if self.is_copy else self._given_hull
+        return directional_widths(self.mesh.vertices if given is None else given)
 
     @cached_property
     def box(self) -> Box:

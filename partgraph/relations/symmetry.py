@@ -13,8 +13,9 @@ StructureNet's layout and conventions (docs/format.md, section 2.4.1):
 
 How a transform is found (see :func:`fit_symmetry`): first the direct candidate of
 an exact pair (the centroid translation, the reflection through the centroids'
-bisector, or the best half-turn about an axis through their midpoint), accepted
-without a search when its error is well below the threshold; otherwise
+bisector, the best half-turn about an axis through their midpoint, or a rotation
+about an axis that other siblings turned about), accepted without a search when
+its error is well below the threshold; otherwise
 candidates from the two parts' centroids and frames (the fitted box and the exact
 principal axes, every signed axis pairing whose extents agree), ranked by a cheap
 sample-based score, the best few refined by a short point-to-plane ICP on both
@@ -39,7 +40,7 @@ all points dilutes.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,9 +136,13 @@ def _mirror_normal(matrix: np.ndarray) -> np.ndarray:
 
 def _mirror_normal_of(m: vec3.Mat) -> vec3.Vec:
     """:func:`_mirror_normal` in plain floats: for a reflection ``I - M = 2 n n^T``, so
-    n is its longest column, normalised."""
-    diff = [[(1.0 if i == j else 0.0) - m[i][j] for j in range(3)] for i in range(3)]
-    return vec3.unit(vec3.longest_column(diff))
+    n is its longest column (the first on a tie), normalised."""
+    columns = [
+        (1.0 - m[0][0], 0.0 - m[1][0], 0.0 - m[2][0]),
+        (0.0 - m[0][1], 1.0 - m[1][1], 0.0 - m[2][1]),
+        (0.0 - m[0][2], 0.0 - m[1][2], 1.0 - m[2][2]),
+    ]
+    return vec3.unit(max(columns, key=lambda c: c[0] * c[0] + c[1] * c[1] + c[2] * c[2]))
 
 
 def _project(kind: str, matrix: np.ndarray, translation: np.ndarray):
@@ -196,9 +201,12 @@ def symmetry_params(
     mid = vec3.scale(vec3.add(ca, cb), 0.5)
     if kind == "REF_SYM":
         n = _mirror_normal_of(matrix.tolist())
-        # (np.allclose's rule, written out: it is called for every reflection found.)
-        same = all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(ca, cb, strict=True))
-        if vec3.dot(n, vec3.sub(cb, ca)) < 0 or (same and n[vec3.largest_component(n)] < 0):
+        # Oriented from a to b; between coincident centroids (np.allclose's rule,
+        # written out: it runs for every reflection found), by its largest component.
+        if vec3.dot(n, vec3.sub(cb, ca)) < 0 or (
+            n[vec3.largest_component(n)] < 0
+            and all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(ca, cb, strict=True))
+        ):
             n = vec3.scale(n, -1.0)
         offset = vec3.dot(t, n) / 2.0  # the plane is n . x = offset
         point = vec3.sub(mid, vec3.scale(n, vec3.dot(n, mid) - offset))
@@ -216,7 +224,7 @@ def symmetry_params(
 
 def _no_negative_zero(values: tuple[float, ...]) -> tuple[float, ...]:
     """The values with -0.0 written as 0.0 (a sign that only rounding chose)."""
-    return tuple(v + 0.0 for v in values)
+    return tuple([v + 0.0 for v in values])
 
 
 def transform_from_params(kind: str, params: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -529,20 +537,20 @@ file shares its fits; the actual difference enters the shared error's margin."""
 class RelativePosition:
     """Where b sits relative to a, for a = C_a(r_a) and b = C_b(r_b) copies of references
     r_a and r_b (:attr:`~partgraph.relations.features.PartGeometry.copy`; one part or
-    two): ``C_a^-1 C_b`` = (``matrix`` (3, 3), ``translation`` (3,)), and ``key``, b's
-    reference with that motion rounded to :data:`POSITION_STEP`."""
+    two): ``C_a^-1 C_b`` as ``motion``, its matrix's 9 entries (row by row) then its
+    3 translation components, and ``key``, b's reference with that motion rounded to
+    :data:`POSITION_STEP`. (Plain floats: every sibling pair has one.)"""
 
     key: tuple[PartGeometry, bytes]
-    matrix: np.ndarray
-    translation: np.ndarray
+    motion: tuple[float, ...]
 
     def distance_to(self, other: RelativePosition) -> float:
         """How far (shape units) b's reference moves between the two positions: a bound
         from its bounding sphere, which holds every one of its vertices."""
         reference = self.key[0]
-        reach = float(np.linalg.norm(reference.sphere_center)) + reference.radius
-        turn = float(np.linalg.norm(self.matrix - other.matrix))  # Frobenius >= spectral
-        return turn * reach + float(np.linalg.norm(self.translation - other.translation))
+        reach = math.hypot(*reference.sphere_center.tolist()) + reference.radius
+        turn = math.dist(self.motion[:9], other.motion[:9])  # Frobenius >= spectral
+        return turn * reach + math.dist(self.motion[9:], other.motion[9:])
 
 
 def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
@@ -552,7 +560,8 @@ def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
     reference_b, p_b, t_b = b.copy
     matrix, translation = p_a.T @ p_b, p_a.T @ (t_b - t_a)
     key = _motion_key(reference_a, matrix, translation, POSITION_STEP)
-    return RelativePosition((reference_b, key), matrix, translation)
+    motion = tuple(matrix.ravel().tolist()) + tuple(translation.tolist())
+    return RelativePosition((reference_b, key), motion)
 
 
 def fit_copies(
@@ -562,6 +571,7 @@ def fit_copies(
     threshold: float,
     settings: FitSettings | None = None,
     position: RelativePosition | None = None,
+    axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> SymmetryFit | None:
     """:func:`fit_symmetry`, shared between pairs in the same relative position: with
     a = C_a(r_a) and b = C_b(r_b), pairs with the same references and equal
@@ -570,7 +580,7 @@ def fit_copies(
     the copies' mismatch and the difference of the positions. Rows of slats,
     alternating slats of two widths or a grid of legs then fit each spacing once,
     not each pair. ``position``: the pair's :func:`relative_position` when the
-    caller has it (one per pair, for every type).
+    caller has it (one per pair, for every type); ``axes``: as for :func:`fit_symmetry`.
 
     A shared error holds for a pair to twice those differences
     (:func:`_decided_on_the_pair`); closer than that to the threshold, the pair's
@@ -581,7 +591,7 @@ def fit_copies(
     key = ("fit", kind, *position.key, round(threshold / reference.radius, 9))
     memo = reference.motion_memo
     if key not in memo:
-        fit = fit_symmetry(kind, a, b, threshold, settings)
+        fit = fit_symmetry(kind, a, b, threshold, settings, axes)
         # Between copies of one reference the error was measured on it; else on a and b.
         measured = 0.0 if b.copy[0] is reference else a.copy_mismatch + b.copy_mismatch
         # Stored in the reference's frame: C_a^-1 S C_a.
@@ -637,16 +647,19 @@ def fit_symmetry(
     b: PartGeometry,
     threshold: float,
     settings: FitSettings | None = None,
+    axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> SymmetryFit | None:
     """Best transform of type ``kind`` mapping part a onto part b, or None when no
     candidate exists (e.g. no axis pairing fits). ``threshold`` (shape units) steers
     effort: refinement stops at the first fit well below it, candidates whose cheap
     score is far above it skip the exact error, and a best error between half the
-    threshold and the threshold is re-measured on the dense samples."""
+    threshold and the threshold is re-measured on the dense samples. ``axes``:
+    rotation axes (pivot (3,), unit direction (3,)) found between other siblings,
+    tried before any search of a rotation (:func:`turns_about`)."""
     if kind not in SYMMETRY_TYPES:
         raise ValueError(f"{kind!r} is not a symmetry type; expected one of {SYMMETRY_TYPES}")
     settings = settings or FitSettings()
-    best = _direct_fit(kind, a, b, threshold, settings)
+    best = _direct_fit(kind, a, b, threshold, settings, axes)
     if best is not None:
         return best
     for matrix, translation, score in _candidates_for(kind, a, b, settings):
@@ -706,28 +719,73 @@ def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndar
     return out
 
 
+def turns_about(
+    axes: Sequence[tuple[np.ndarray, np.ndarray]],
+    a: PartGeometry,
+    b: PartGeometry,
+    min_rotation: float,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Rotations about known axes (pivot (3,), unit direction (3,)) taking a's centroid
+    towards b's: by the angle between the centroids' offsets from the axis, for an
+    axis the two centroids sit at the same height along and distance from (to 1e-3
+    of the radius). Siblings in a ring (the legs of a swivel base) turn about one
+    axis; the first pair's search finds it, the others take it from here."""
+    scale = 1e-3 * max(a.radius, b.radius)
+    out = []
+    for pivot, axis in axes:
+        ra, rb = a.centroid - pivot, b.centroid - pivot
+        ha, hb = float(ra @ axis), float(rb @ axis)
+        qa, qb = ra - ha * axis, rb - hb * axis
+        na, nb = float(np.linalg.norm(qa)), float(np.linalg.norm(qb))
+        if abs(ha - hb) > scale or abs(na - nb) > scale or min(na, nb) <= scale:
+            continue
+        angle = math.atan2(float(axis @ cross(qa, qb)), float(qa @ qb))
+        if abs(angle) < min_rotation:
+            continue
+        out.append(rotation_transform(pivot, axis, angle))
+    return out
+
+
 def _direct_fit(
-    kind: str, a: PartGeometry, b: PartGeometry, threshold: float, settings: FitSettings
+    kind: str,
+    a: PartGeometry,
+    b: PartGeometry,
+    threshold: float,
+    settings: FitSettings,
+    axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
 ) -> SymmetryFit | None:
     """The fit of an exact pair without any search (most same-label siblings are
     exact copies): the direct candidate (for rotations, the best-scoring half-turn
-    of :func:`half_turn_candidates`) when its error is well below the threshold (as
-    the search would stop at it), else None."""
-    limit = 0.25 * threshold
-    if kind == "ROT_SYM":
-        turns = half_turn_candidates(a, b)
+    of :func:`half_turn_candidates`, then of the :func:`turns_about` known ``axes``)
+    when its error is well below the threshold (as the search would stop at it),
+    else None."""
+    if kind != "ROT_SYM":
+        direct = direct_candidate(kind, a, b)
+        return None if direct is None else _exact_or_none(kind, a, b, *direct, threshold, settings)
+    for turns in (half_turn_candidates(a, b), turns_about(axes, a, b, settings.min_rotation)):
         if not turns:
-            return None
+            continue
         scores = quick_scores(a, b, turns, settings.score_points)
         best = int(np.argmin(scores))  # first on a tie
         if scores[best] > 0.05 * threshold:
-            return None
-        matrix, translation = turns[best]
-    else:
-        direct = direct_candidate(kind, a, b)
-        if direct is None:
-            return None
-        matrix, translation = direct
+            continue
+        fit = _exact_or_none(kind, a, b, *turns[best], threshold, settings)
+        if fit is not None:
+            return fit
+    return None
+
+
+def _exact_or_none(
+    kind: str,
+    a: PartGeometry,
+    b: PartGeometry,
+    matrix: np.ndarray,
+    translation: np.ndarray,
+    threshold: float,
+    settings: FitSettings,
+) -> SymmetryFit | None:
+    """The fit of this transform when its error is below a quarter of the threshold."""
+    limit = 0.25 * threshold
     error = fitting_error(
         a, b, matrix, translation, settings.error_points, settings.quantile, limit
     )
