@@ -12,8 +12,9 @@ the vertex mean):
    (a side of that rectangle is collinear with a silhouette edge of the hull).
    With the full set of ``_FLUSH_FAMILIES`` directions, those whose shadow bound
    (hull shadow area times height, never more than the box) exceeds the best two
-   volumes are not solved. If the best of them has the hull's own volume the part
-   is a box and that is the optimum; otherwise the principal-axes frame and the
+   volumes are not solved. If the best of them has the hull's own volume (to
+   ``BOX_LIKE_GAP``) the part is a box, to the rounding of its file, and that is
+   the optimum (no box is smaller than the hull); otherwise the principal-axes frame and the
    best frames of a fixed global grid of 600 rotations are added as starts (the
    regular tetrahedron's optimum, its circumscribing cube, is flush with no hull
    face);
@@ -94,6 +95,10 @@ _NEAR_WINDOW = 4  # candidates of a pruned pattern search serve a turn of this m
 _CALIPERS_HULL_SIZE = 1000  # larger hulls: 2-D rectangles by per-axis rotating calipers
 _FLAT_RATIO = 1e-9  # a spread below this times the scale counts as zero
 _TIE_RATIO = 1e-9  # extents closer than this (relative) are ordered by world axis
+BOX_LIKE_GAP = 1e-4
+"""A flush box within this fraction of the hull's volume is taken without a search: no
+box is smaller than the hull, so it is within that fraction of the optimum (a box part
+whose corners were rounded to 6 decimals in its OBJ file is within ~2e-5)."""
 _STARTS = 2  # face-flush candidates refined by the local search
 _FLUSH_FAMILIES = 64  # most face directions a flush search tries (largest hull area first)
 _BOUNDED_AXES = 64  # flush searches with this many directions skip the hopeless ones
@@ -304,7 +309,7 @@ def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
     starts, flush_volumes = _flush_candidates(search)
     # No box is smaller than the hull: a flush box of the hull's volume (the part
     # is a box, common for furniture) is optimal, nothing to search.
-    if search is full and flush_volumes and flush_volumes[0] <= hull.volume * (1 + 1e-9):
+    if search is full and flush_volumes and flush_volumes[0] <= hull.volume * (1 + BOX_LIKE_GAP):
         return starts[0]
     starts.append(principal_axes(search.points))
     starts.extend(_grid_candidates(search.points))
