@@ -25,6 +25,12 @@ LARGE_CONTACT_FACES = 500
 """Near triangles (both parts together) from which a pair is first tested for crossing
 and its crop tightened by the nearest vertices (:func:`distance_below`)."""
 
+CROSSING_EDGES = 512
+"""Most edges of one part shot through the other to prove a crossing: a proof is what
+saves the exact query, and crossing parts meet along many edges, so a strided few
+hundred find it as the thousands do; a pair that does not cross needs the exact
+query either way."""
+
 
 def sphere_gap(a: PartGeometry, b: PartGeometry) -> float:
     """Lower bound (shape units) of the surface distance: the gap between the two
@@ -107,11 +113,14 @@ def _vertex_gap(
 def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
     """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface.
     Each edge is taken from the triangle that runs it from its lower vertex index to
-    its higher: once on a consistently wound closed mesh, with no sort (an edge missed
-    elsewhere only leaves the pair to the exact query)."""
+    its higher: once on a consistently wound closed mesh, with no sort. At most
+    ``CROSSING_EDGES`` of them, evenly strided, are tried: parts that cross do so
+    along many edges, and an edge not tried only leaves the pair to the exact
+    query, which also gives 0."""
     corners = a.mesh.faces[faces]
     edges = np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]])
     edges = edges[edges[:, 0] < edges[:, 1]]
+    edges = edges[:: max(1, -(-len(edges) // CROSSING_EDGES))]
     return b.crossed_by(a.mesh.vertices[edges[:, 0]], a.mesh.vertices[edges[:, 1]])
 
 
