@@ -43,9 +43,35 @@ def test_a_near_copy_or_another_set_is_not_a_copy():
     assert copy_transform(source, nudged + 1.0) is None
     assert copy_transform(source, _irregular(seed=3)) is None
     assert copy_transform(source, source[:-1]) is None
-    # A turn about a non-axis direction is not one of the signed permutations.
-    c, s = np.cos(0.3), np.sin(0.3)
-    assert copy_transform(source, source @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T) is None
+    # Turned by an angle no signed permutation makes, and also nudged: not a copy.
+    assert copy_transform(source, _moved(nudged, _turn(0.3, [0.2, 0.5, 1.0]), [1.0, 0, 0])) is None
+
+
+def _turn(angle: float, axis) -> np.ndarray:
+    from partgraph.geometry.rotation import axis_angle_to_matrix
+
+    axis = np.asarray(axis, dtype=float)
+    return axis_angle_to_matrix(axis / np.linalg.norm(axis), angle)
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_a_copy_turned_by_any_angle_is_found_through_its_principal_axes(mirror):
+    """A leg of a swivel base and the next one, 72 degrees on, written with 6 decimals
+    (or mirrored too): found, with the exact motion to the rounding."""
+    source = np.round(_irregular(), 6)
+    motion = _turn(2 * np.pi / 5, [0.0, 1.0, 0.0]) @ (MIRROR_X if mirror else np.eye(3))
+    found = copy_transform(source, np.round(_moved(source, motion, [0.3, 0.0, -0.2]), 6))
+    assert found is not None
+    np.testing.assert_allclose(found, motion, atol=1e-5)
+
+
+def test_a_round_part_turned_about_a_slanted_axis_is_left_to_the_symmetry_search():
+    """Two equal variances leave the principal axes undefined: no copy is claimed."""
+    angles = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+    rod = np.concatenate([ring * 0.05, ring * 0.05 + [0.0, 0.0, 0.6]])
+    rod[0] += [0.01, 0.0, 0.0]  # no longer round, but its variances barely change
+    assert copy_transform(rod, rod @ _turn(0.7, [1.0, 1.0, 0.0]).T) is None
 
 
 def test_copy_index_returns_the_first_registered_match():
@@ -85,6 +111,26 @@ def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeyp
     np.testing.assert_allclose(np.abs(right.box.rotation), mirrored, atol=1e-12)
     np.testing.assert_allclose(right.box.center, MIRROR_X @ left.box.center, atol=1e-12)
     for part in (left, right, seat):
+        assert box_contains(part.box, part.mesh.vertices, tol=1e-9)
+
+
+def test_box_stage_fits_a_ring_of_turned_legs_once(monkeypatch):
+    leg = _irregular(count=80) + [0.4, 0.0, 0.0]
+    up = [0.0, 1.0, 0.0]
+    legs = [_convex_part(leg @ _turn(2 * np.pi * k / 5, up).T, "leg") for k in range(5)]
+    shape = Shape(Part("base", children=legs), anno_id="s", category="Chair")
+    for k, part in enumerate(shape.parts()):
+        part.id = k
+    calls = []
+    monkeypatch.setattr(
+        build_module, "fit_obb", lambda v, hull=None: calls.append(len(v)) or fit_obb(v, hull)
+    )
+    box_stage(shape)
+    assert len(calls) == 2  # the first leg and the base
+    for k, part in enumerate(legs):
+        turn = _turn(2 * np.pi * k / 5, up)
+        np.testing.assert_allclose(part.box.size, legs[0].box.size, rtol=1e-9)
+        np.testing.assert_allclose(part.box.center, turn @ legs[0].box.center, atol=1e-9)
         assert box_contains(part.box, part.mesh.vertices, tol=1e-9)
 
 

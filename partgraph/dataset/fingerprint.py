@@ -36,7 +36,9 @@ shared between copies of two different parts and between placements equal to 1e-
 equivalent transform of equal error, such as another half-turn axis); 6: rotations about
 an axis found between other siblings tried before a search (a ring of legs may take the
 other of two equivalent turns), translations pre-filtered by directional widths, and a
-flush box within 1e-4 of the hull's volume taken without a search (boxes move by ~1e-10)."""
+flush box within 1e-4 of the hull's volume taken without a search (boxes move by ~1e-10),
+and copies turned by any motion found through their principal axes (their boxes are the
+original's moved; errors between them are measured once)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

@@ -1,6 +1,6 @@
-"""Copies among point sets and meshes: is one another moved by a translation and a
-signed axis permutation (a mirror, or a quarter or half turn about the world axes),
-or by a given motion?
+"""Copies among point sets and meshes: is one another moved by a rigid motion or a
+mirror (a translation and a signed axis permutation, or a turn through the principal
+axes), or by a given motion?
 
 Furniture repeats parts: four legs, rows of slats, left and right arms mirrored
 through the x = 0 plane. Two stages use that:
@@ -12,15 +12,21 @@ through the x = 0 plane. Two stages use that:
   original has the same fitting error up to the copies' mismatch, measured once
   (:func:`partgraph.relations.features.prepare_siblings`; copies must also have
   corresponding triangles; :func:`moved_copy_mismatch` checks a motion a symmetry
-  fit found, e.g. a turn by 72 degrees).
+  fit found, e.g. a turn of a round part).
 
-Only the 48 signed permutations are searched, and the sorted coordinate columns
-rule out most of them before any point is matched. Both sets, centred on their
-means, must match point for point within ``COPY_TOLERANCE`` times their size (the
-rounding of OBJ coordinates); callers get the actual mismatch.
+The 48 signed permutations are tried first, and the sorted coordinate columns rule
+out most of them before any point is matched. A set turned by any other motion (the
+legs of a swivel base, 72 degrees apart) is found through its principal axes when
+they are distinct (a spread of the variances of at least ``PRINCIPAL_GAP``): each of
+the eight sign choices of the axes gives a rough motion, a least-squares fit on the
+points it pairs makes it exact. Both sets, centred on their means, must match point
+for point within ``COPY_TOLERANCE`` times their size (the rounding of OBJ
+coordinates); callers get the actual mismatch.
 """
 
 from __future__ import annotations
+
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -33,10 +39,17 @@ COPY_TOLERANCE = 1e-5
 extent: OBJ files hold about 6 decimals, so copies differ by their rounding (5e-7
 shape units, 1e-5 of a part 5 cm long)."""
 
+PRINCIPAL_GAP = 1e-2
+"""Smallest gap between two variances along the principal axes, relative to the largest,
+for a turned copy to be sought through them (closer variances leave the axes
+ill-defined: a round part, whose turned copies the signed permutations or the
+symmetry search relate)."""
+
 _SIGNED, _ = signed_permutations()
 # The identity first: translated copies are the most common and cost one comparison.
 _ORDER = np.argsort([0 if np.array_equal(m, np.eye(3)) else 1 for m in _SIGNED], kind="stable")
 _SIGNED = _SIGNED[_ORDER]
+_AXIS_SIGNS = np.array([np.diag([x, y, z]) for x in (1, -1) for y in (1, -1) for z in (1, -1)])
 
 
 class _Entry:
@@ -56,6 +69,11 @@ class _Entry:
         self.value = value
         self._tree: cKDTree | None = None
 
+    @cached_property
+    def principal(self) -> tuple[np.ndarray, np.ndarray]:
+        """Variances (3,) ascending and principal axes (3, 3) (columns) of the points."""
+        return np.linalg.eigh(self.centred.T @ self.centred / len(self.centred))
+
     @property
     def tree(self) -> cKDTree:
         if self._tree is None:
@@ -66,10 +84,10 @@ class _Entry:
 def copy_transform(
     source: np.ndarray, target: np.ndarray, tolerance: float = COPY_TOLERANCE
 ) -> np.ndarray | None:
-    """The signed permutation P (3, 3) with ``target - mean(target)`` equal to
-    ``(source - mean(source)) @ P.T`` as point sets (each point within ``tolerance``
-    x the largest extent of a point of the other), or None. ``source`` (H, 3) and
-    ``target`` (H', 3) are point sets in any order."""
+    """The orthogonal P (3, 3) (a signed permutation when one fits) with ``target -
+    mean(target)`` equal to ``(source - mean(source)) @ P.T`` as point sets (each
+    point within ``tolerance`` x the largest extent of a point of the other), or None.
+    ``source`` (H, 3) and ``target`` (H', 3) are point sets in any order."""
     index = CopyIndex(tolerance)
     index.add(source, None)
     found = index.find(target)
@@ -112,7 +130,7 @@ def _match(
 ) -> tuple[np.ndarray, np.ndarray, float] | None:
     """(P, index, mismatch): P as in :func:`copy_transform` taking ``entry`` onto
     ``query``, for each entry point the row of ``query`` it lands on, and the largest
-    distance between matched points; None when no signed permutation matches."""
+    distance between matched points; None when no motion matches."""
     if query.centred.shape != entry.centred.shape or len(query.centred) == 0:
         return None
     limit = tolerance * max(entry.scale, 1e-300)
@@ -134,6 +152,38 @@ def _match(
         found = _correspondence(entry.centred @ matrix.T, query, limit)
         if found is not None:
             return matrix.copy(), *found
+    return _principal_match(entry, query, limit)
+
+
+def _principal_match(
+    entry: _Entry, query: _Entry, limit: float
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """:func:`_match` for any motion, through the principal axes (module docstring):
+    (M, index, mismatch) or None (the axes too close to tell apart, or no match)."""
+    values, frame = entry.principal
+    query_values, query_frame = query.principal
+    spread = float(values[-1])
+    # Moving each point by at most `limit` changes each variance by at most about
+    # 2 x radius x limit.
+    slack = 4.0 * float(entry.radii[-1]) * limit
+    if spread <= 0.0 or np.diff(values).min() < PRINCIPAL_GAP * spread:
+        return None
+    if np.abs(values - query_values).max() > slack:
+        return None
+    rough_limit = 1e-2 * max(entry.scale, 1e-300)
+    for signs in _AXIS_SIGNS:
+        rough = query_frame @ signs @ frame.T
+        gap, index = query.tree.query(entry.centred @ rough.T, distance_upper_bound=rough_limit)
+        if gap.max() > rough_limit or len(np.unique(index)) != len(index):
+            continue
+        # The orthogonal M (of rough's handedness) that best maps the pairs found.
+        u, _, vt = np.linalg.svd(entry.centred.T @ query.centred[index])
+        turn = vt.T @ u.T
+        if np.linalg.det(turn) * np.linalg.det(rough) < 0:
+            turn = vt.T @ np.diag([1.0, 1.0, -1.0]) @ u.T
+        found = _correspondence(entry.centred @ turn.T, query, limit)
+        if found is not None:
+            return turn, *found
     return None
 
 

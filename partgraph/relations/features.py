@@ -292,7 +292,7 @@ def prepare_siblings(
 ) -> list[PartGeometry | None]:
     """:func:`prepare_part` of each sibling (parallel lists; ``boxes`` and ``hulls`` as
     there), with copies linked: a sibling whose cleaned surface is an earlier one's
-    with the same label, moved by a translation and a signed axis permutation
+    with the same label, moved by a rigid motion or a mirror
     (:class:`~partgraph.geometry.congruence.CopyIndex` with triangles), takes that
     part's measures and samples, moved, and symmetry errors between copies of one
     reference are measured once on the reference, per motion."""
@@ -339,8 +339,8 @@ def join_copies(
     """Make ``target`` and every copy of it copies of ``source``'s reference when
     ``x -> M x + t`` carries source's surface onto target's (vertex for vertex within
     ``COPY_TOLERANCE``, triangles corresponding): a motion that
-    :func:`prepare_siblings`' signed permutations do not cover (a turn by 72
-    degrees), found by a symmetry fit. ``parts``: the siblings, whose links are
+    :func:`prepare_siblings` did not find (a turn of a round part, whose principal
+    axes are not distinct), found by a symmetry fit. ``parts``: the siblings, whose links are
     updated. Returns whether it joined them."""
     reference, p_source, t_source = source.copy
     if target.is_copy or target is reference:  # only a class's own reference moves over
