@@ -340,8 +340,8 @@ def join_copies(
     ``x -> M x + t`` carries source's surface onto target's (vertex for vertex within
     ``COPY_TOLERANCE``, triangles corresponding): a motion that
     :func:`prepare_siblings` did not find (a turn of a round part, whose principal
-    axes are not distinct), found by a symmetry fit. ``parts``: the siblings, whose links are
-    updated. Returns whether it joined them."""
+    axes are not distinct), found by a symmetry fit. ``parts``: the siblings, whose
+    links are updated. Returns whether it joined them."""
     reference, p_source, t_source = source.copy
     if target.is_copy or target is reference:  # only a class's own reference moves over
         return False
