@@ -92,12 +92,9 @@ def _convex_part(points: np.ndarray, label: str) -> Part:
     return Part(label, mesh=PartMesh(points, np.array([[0, 1, 2]])))
 
 
-def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeypatch):
-    arm = _irregular(count=80)
-    left = _convex_part(arm + [-0.5, 0.0, 0.0], "arm")
-    right = _convex_part(arm @ MIRROR_X.T + [0.5, 0.0, 0.0], "arm")
-    seat = _convex_part(_irregular(seed=4, count=80), "seat")
-    shape = Shape(Part("chair", children=[left, right, seat]), anno_id="s", category="Chair")
+def _box_fits(monkeypatch, root: Part) -> int:
+    """Run the box stage on a shape with this root; the number of box searches."""
+    shape = Shape(root, anno_id="s", category="Chair")
     for k, part in enumerate(shape.parts()):
         part.id = k
     calls = []
@@ -105,7 +102,16 @@ def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeyp
         build_module, "fit_obb", lambda v, hull=None: calls.append(len(v)) or fit_obb(v, hull)
     )
     box_stage(shape)
-    assert len(calls) == 3  # left arm, seat, chair; the right arm is the left one mirrored
+    return len(calls)
+
+
+def test_box_stage_fits_each_distinct_hull_once_and_moves_it_onto_copies(monkeypatch):
+    arm = _irregular(count=80)
+    left = _convex_part(arm + [-0.5, 0.0, 0.0], "arm")
+    right = _convex_part(arm @ MIRROR_X.T + [0.5, 0.0, 0.0], "arm")
+    seat = _convex_part(_irregular(seed=4, count=80), "seat")
+    fits = _box_fits(monkeypatch, Part("chair", children=[left, right, seat]))
+    assert fits == 3  # left arm, seat, chair; the right arm is the left one mirrored
     np.testing.assert_allclose(right.box.size, left.box.size, rtol=1e-12)
     mirrored = np.abs(MIRROR_X @ left.box.rotation)
     np.testing.assert_allclose(np.abs(right.box.rotation), mirrored, atol=1e-12)
@@ -118,15 +124,7 @@ def test_box_stage_fits_a_ring_of_turned_legs_once(monkeypatch):
     leg = _irregular(count=80) + [0.4, 0.0, 0.0]
     up = [0.0, 1.0, 0.0]
     legs = [_convex_part(leg @ _turn(2 * np.pi * k / 5, up).T, "leg") for k in range(5)]
-    shape = Shape(Part("base", children=legs), anno_id="s", category="Chair")
-    for k, part in enumerate(shape.parts()):
-        part.id = k
-    calls = []
-    monkeypatch.setattr(
-        build_module, "fit_obb", lambda v, hull=None: calls.append(len(v)) or fit_obb(v, hull)
-    )
-    box_stage(shape)
-    assert len(calls) == 2  # the first leg and the base
+    assert _box_fits(monkeypatch, Part("base", children=legs)) == 2  # the first leg, the base
     for k, part in enumerate(legs):
         turn = _turn(2 * np.pi * k / 5, up)
         np.testing.assert_allclose(part.box.size, legs[0].box.size, rtol=1e-9)
