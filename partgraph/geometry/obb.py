@@ -14,10 +14,10 @@ the vertex mean):
    (hull shadow area times height, never more than the box) exceeds the best two
    volumes are not solved. If the best of them has the hull's own volume (to
    ``BOX_LIKE_GAP``) the part is a box, to the rounding of its file, and that is
-   the optimum (no box is smaller than the hull); otherwise the principal-axes frame and the
-   best frames of a fixed global grid of 600 rotations are added as starts (the
-   regular tetrahedron's optimum, its circumscribing cube, is flush with no hull
-   face);
+   the optimum (no box is smaller than the hull); otherwise the principal-axes
+   frame and the best frames of a fixed global grid of 600 rotations are added as
+   starts (the regular tetrahedron's optimum, its circumscribing cube, is flush
+   with no hull face);
 2. local search: a pattern search over rotations (26 directions, the step halved
    on failure and doubled on success), batched over all starts (coarse), then
    over the best two (fine);
