@@ -94,6 +94,7 @@ class PartGeometry:
         self._bvh = None
         self._cropped_faces = 0  # triangles put into crop hierarchies so far
         self._origin = mesh.vertices.mean(axis=0)
+        self._given_hull = hull
         self.motion_memo: dict = {}
         """Symmetry errors and scores of motions of this part onto itself (copies'
         motions pulled back onto their reference), by motion."""
@@ -102,9 +103,7 @@ class PartGeometry:
             self.area, self.centroid, self._covariance = surface_moments(mesh)
             # The sphere and the hull measures depend on the hull only; the sphere's
             # search is exact on all vertices too, and cheaper there than a new hull.
-            self._given_hull = hull
-            points = mesh.vertices if hull is None else hull
-            center, radius = bounding_sphere(points, hull_first=False)
+            center, radius = bounding_sphere(self._outline, hull_first=False)
         else:
             reference, matrix, offset = self.copy = copy_of
             # A moved copy: every measure of the surface is the reference's, moved.
@@ -130,17 +129,19 @@ class PartGeometry:
     @cached_property
     def hull(self) -> HullMeasures:
         """Volume, area and mean width of the convex hull (symmetry pre-filter)."""
-        if self.is_copy:
-            return self.copy[0].hull
-        given = self._given_hull
-        return hull_measures(self.mesh.vertices if given is None else given)
+        return self.copy[0].hull if self.is_copy else hull_measures(self._outline)
 
     @cached_property
     def widths(self) -> np.ndarray:
         """(13,) :func:`~partgraph.geometry.hull.directional_widths` of the surface
-        (translational-symmetry pre-filter), on the given hull when there is one."""
-        given = None if self.is_copy else self._given_hull
-        return directional_widths(self.mesh.vertices if given is None else given)
+        (translational-symmetry pre-filter; a copy's own, as they depend on direction)."""
+        return directional_widths(self._outline)
+
+    @property
+    def _outline(self) -> np.ndarray:
+        """Points (H, 3) with the surface's convex hull: the hull vertices the caller
+        gave, else all the mesh's vertices."""
+        return self.mesh.vertices if self._given_hull is None else self._given_hull
 
     @cached_property
     def box(self) -> Box:

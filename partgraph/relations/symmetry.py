@@ -762,7 +762,10 @@ def _direct_fit(
     if kind != "ROT_SYM":
         direct = direct_candidate(kind, a, b)
         return None if direct is None else _exact_or_none(kind, a, b, *direct, threshold, settings)
-    for turns in (half_turn_candidates(a, b), turns_about(axes, a, b, settings.min_rotation)):
+    # Lazily: the known axes are tried only when no half-turn fits.
+    groups = (half_turn_candidates, lambda a, b: turns_about(axes, a, b, settings.min_rotation))
+    for candidates in groups:
+        turns = candidates(a, b)
         if not turns:
             continue
         scores = quick_scores(a, b, turns, settings.score_points)
