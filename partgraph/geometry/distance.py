@@ -271,46 +271,60 @@ def _box_arrays(boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarra
 # this small.
 
 
-def _solve(gram: list[list[float]], rhs: list[float]) -> list[float] | None:
-    """Solution of the k x k system (k <= 3) by Cramer's rule; None when it is
-    near-singular relative to its size (the affinely dependent case)."""
-    k = len(rhs)
-    det = _det(gram)
-    size = max(abs(v) for row in gram for v in row)
-    if abs(det) <= 1e-20 * size**k:
+def _circumsphere(points: list[vec3.Vec]) -> tuple[vec3.Vec, float] | None:
+    """Smallest sphere through all of 1-4 points (centre in their affine hull), or
+    None when they are affinely dependent (then a smaller subset decides).
+
+    With ``a_i`` the edges from the first point, the centre is ``p0 + sum c_i a_i``
+    where ``G c = r`` (``G`` the Gram matrix of the edges, ``r_i = |a_i|^2 / 2``),
+    solved by Cramer's rule, written out for each size (the loops cost more than
+    the arithmetic); near-singular ``G`` relative to its largest entry is the
+    dependent case."""
+    p0 = points[0]
+    k = len(points) - 1
+    if k == 0:
+        return p0, 0.0
+    a = [vec3.sub(p, p0) for p in points[1:]]
+    if k == 1:
+        g = vec3.dot(a[0], a[0])
+        if abs(g) <= 1e-20 * abs(g):
+            return None
+        coeff = [(0.5 * g) / g]
+    elif k == 2:
+        g00, g01, g11 = vec3.dot(a[0], a[0]), vec3.dot(a[0], a[1]), vec3.dot(a[1], a[1])
+        r0, r1 = 0.5 * g00, 0.5 * g11
+        det = g00 * g11 - g01 * g01
+        if abs(det) <= 1e-20 * max(abs(g00), abs(g01), abs(g11)) ** 2:
+            return None
+        coeff = [(r0 * g11 - g01 * r1) / det, (g00 * r1 - r0 * g01) / det]
+    else:
+        coeff = _cramer3(a)
+        if coeff is None:
+            return None
+    center = tuple(p0[i] + sum(c * u[i] for c, u in zip(coeff, a, strict=True)) for i in range(3))
+    return center, max(math.dist(p, center) for p in points)
+
+
+def _cramer3(a: list[vec3.Vec]) -> list[float] | None:
+    """Coefficients of :func:`_circumsphere` for three edges, or None when dependent."""
+    g = [[vec3.dot(u, v) for v in a] for u in a]
+    r = [0.5 * g[i][i] for i in range(3)]
+    det = _det3(g)
+    if abs(det) <= 1e-20 * max(abs(v) for row in g for v in row) ** 3:
         return None
     out = []
-    for col in range(k):
-        swapped = [[rhs[r] if c == col else gram[r][c] for c in range(k)] for r in range(k)]
-        out.append(_det(swapped) / det)
+    for col in range(3):
+        swapped = [[r[i] if c == col else g[i][c] for c in range(3)] for i in range(3)]
+        out.append(_det3(swapped) / det)
     return out
 
 
-def _det(m: list[list[float]]) -> float:
-    if len(m) == 1:
-        return m[0][0]
-    if len(m) == 2:
-        return m[0][0] * m[1][1] - m[0][1] * m[1][0]
+def _det3(m: list[list[float]]) -> float:
     return (
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     )
-
-
-def _circumsphere(points: list[vec3.Vec]) -> tuple[vec3.Vec, float] | None:
-    """Smallest sphere through all of 1-4 points (centre in their affine hull), or
-    None when they are affinely dependent (then a smaller subset decides)."""
-    p0 = points[0]
-    if len(points) == 1:
-        return p0, 0.0
-    a = [vec3.sub(p, p0) for p in points[1:]]
-    gram = [[vec3.dot(u, v) for v in a] for u in a]
-    coeff = _solve(gram, [0.5 * vec3.dot(u, u) for u in a])
-    if coeff is None:
-        return None
-    center = tuple(p0[i] + sum(c * u[i] for c, u in zip(coeff, a, strict=True)) for i in range(3))
-    return center, max(math.dist(p, center) for p in points)
 
 
 def _small_ball(support: list[vec3.Vec], new: vec3.Vec) -> tuple[list[vec3.Vec], vec3.Vec, float]:

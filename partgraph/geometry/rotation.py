@@ -85,11 +85,15 @@ def signed_axes_frame(
     (principal frames). The two differ only for axes with two components equal in
     magnitude to within 10**-tie_decimals.
     """
-    axes = []
-    for axis in (xdir, ydir):
-        magnitude = np.abs(axis) if tie_decimals is None else np.round(np.abs(axis), tie_decimals)
-        axes.append(axis if axis[np.argmax(magnitude)] > 0 else -axis)
-    return np.stack([axes[0], axes[1], np.cross(axes[0], axes[1])], axis=1)
+    pair = np.array([xdir, ydir], dtype=np.float64)  # (2, 3)
+    magnitudes = np.abs(pair) if tie_decimals is None else np.round(np.abs(pair), tie_decimals)
+    # Plain floats from here: numpy's per-call cost is most of the work on 3-vectors.
+    x, y = (
+        axis if axis[row.index(max(row))] > 0 else [-v for v in axis]
+        for axis, row in zip(pair.tolist(), magnitudes.tolist(), strict=True)
+    )
+    z = vec3.cross(x, y)
+    return np.array([[x[i], y[i], z[i]] for i in range(3)])
 
 
 def principal_axes(centred: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ import numpy as np
 
 from partgraph.errors import PartgraphError
 from partgraph.geometry.mesh import clean_mesh
+from partgraph.geometry.rotation import cross
 from partgraph.hierarchy import PartMesh, Shape
 
 
@@ -60,15 +61,17 @@ def sample_surface(
     face = np.searchsorted(cdf, rng.random(count) * cdf[-1], side="right")
     face = np.minimum(face, len(areas) - 1)
     # Uniform point in a triangle: fold the unit square onto the lower triangle.
-    uv = rng.random((count, 2))
-    outside = uv.sum(axis=1) > 1.0
-    uv[outside] = 1.0 - uv[outside]
-    corners = cleaned.vertices[cleaned.faces[face]]  # (count, 3, 3)
-    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
-    points = a + uv[:, :1] * (b - a) + uv[:, 1:] * (c - a)
+    u, v = rng.random((count, 2)).T
+    outside = u + v > 1.0
+    u, v = np.where(outside, 1.0 - u, u)[:, None], np.where(outside, 1.0 - v, v)[:, None]
+    # `take` gathers rows several times faster than fancy indexing (same values).
+    corners = cleaned.faces.take(face, axis=0)  # (count, 3)
+    a, b, c = (cleaned.vertices.take(corners[:, k], axis=0) for k in range(3))
+    ab, ac = b - a, c - a
+    points = a + u * ab + v * ac
     if not with_normals:
         return points
-    normals = np.cross(b - a, c - a)
+    normals = cross(ab, ac)
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     return points, normals
 

@@ -711,9 +711,12 @@ def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndar
     axes *= np.where(axes[np.arange(len(axes)), np.abs(axes).argmax(axis=1)] < 0, -1.0, 1.0)[
         :, None
     ]
-    _, first = np.unique(np.round(axes, 6), axis=0, return_index=True)
+    seen: set[tuple[float, ...]] = set()
     out = []
-    for u in axes[np.sort(first)]:
+    for u, key in zip(axes, map(tuple, np.round(axes, 6).tolist()), strict=True):
+        if key in seen:
+            continue
+        seen.add(key)
         matrix = 2.0 * np.outer(u, u) - np.eye(3)
         out.append((matrix, mid - matrix @ mid))
     return out
