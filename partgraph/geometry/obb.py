@@ -289,13 +289,29 @@ def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
     dirs = np.stack(
         [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1
     )
-    proj = dirs @ x[hull.vertices].T  # (D, h): contiguous rows reduce fast
-    keep = np.unique(np.concatenate([proj.argmax(axis=1), proj.argmin(axis=1)]))
-    chosen = x[hull.vertices[keep]]
+    extreme = _extreme_rows(dirs, x[hull.vertices])
+    chosen = x[hull.vertices[extreme]]
     try:
         return ConvexHull(chosen)
     except QhullError:
         return ConvexHull(x[hull.vertices])
+
+
+_PROJECTION_BLOCK = 1 << 16  # entries of one block of projections (fits a core's cache)
+
+
+def _extreme_rows(dirs: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Sorted distinct rows (K,) of ``points`` (h, 3) that are the first largest or
+    smallest along some direction of ``dirs`` (D, 3). Projected a block of
+    directions at a time: a (D, h) product of thousands of directions and vertices
+    is far slower to write and reduce than cache-sized blocks (same values)."""
+    rows = np.ascontiguousarray(points.T)  # (3, h): contiguous rows reduce fast
+    step = max(1, _PROJECTION_BLOCK // max(len(points), 1))
+    found = []
+    for start in range(0, len(dirs), step):
+        proj = dirs[start : start + step] @ rows
+        found += [proj.argmax(axis=1), proj.argmin(axis=1)]
+    return np.unique(np.concatenate(found))
 
 
 def _search(x: np.ndarray, hull: ConvexHull) -> np.ndarray:
