@@ -9,9 +9,19 @@ between the worker counts.
 
     .venv/bin/python bench/build_dataset.py [--preset standard|partnet-like|heavy]
         [--count N] [--categories Chair] [--workers 1,2] [--root DIR]
+        [--baseline REV [--rounds K]]
 
 Targets (2 workers, this project's 2-core reference machine): standard fixtures 10
 shapes/s, partnet-like 4, heavy 2; peak memory per worker under 1.5 GB on heavy.
+
+Those rates were set against the rates of the code at the time (issue 11: 7.07
+shapes/s on the standard fixtures, about 2 on PartNet-like shapes), measured on
+another day's machine; this machine's speed moves by 15% within minutes. So
+``--baseline REV`` also builds the same shapes with revision REV (a temporary git
+worktree of this repository) in the same run, both through ``partgraph
+build-dataset`` in a fresh process (start-up included), alternating for ``--rounds``
+rounds and keeping each side's best wall time, and prints the speed-up beside the
+ratio the target asks for (:data:`TARGET_SPEEDUPS`, against :data:`TARGET_BASELINE`).
 """
 
 from __future__ import annotations
@@ -19,6 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,6 +43,11 @@ from partgraph.fixtures.generate import generate
 TARGETS = {"standard": 10.0, "partnet-like": 4.0, "heavy": 2.0}
 """Shapes per second on 2 workers."""
 DEFAULT_COUNTS = {"standard": 200, "partnet-like": 60, "heavy": 16}
+TARGET_BASELINE = "f2227ba"
+"""The revision issue 11 was filed on: its "now" rates (7.07 and about 2 shapes/s)."""
+TARGET_SPEEDUPS = {"standard": (10.0, 7.07), "partnet-like": (4.0, 2.0)}
+"""Each target rate and the rate issue 11 measured then (no heavy set existed)."""
+REPO = Path(__file__).resolve().parents[1]
 
 
 def dataset_bytes(out: Path) -> dict[str, bytes]:
@@ -84,6 +102,10 @@ def main() -> None:
     )
     parser.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     parser.add_argument("--root", type=Path, default=None, help="keep the shapes here")
+    parser.add_argument(
+        "--baseline", default=None, help=f"also time this git revision (e.g. {TARGET_BASELINE})"
+    )
+    parser.add_argument("--rounds", type=int, default=1, help="alternating baseline rounds")
     args = parser.parse_args()
     counts = [int(w) for w in args.workers.split(",")]
     count = args.count or DEFAULT_COUNTS[args.preset]
@@ -100,6 +122,8 @@ def main() -> None:
         )
         results = [run(root, Path(tmp) / f"out-{w}", w) for w in counts]
         outputs = [dataset_bytes(Path(tmp) / f"out-{w}") for w in counts]
+        if args.baseline:
+            walls = baseline_walls(args.baseline, root, Path(tmp), counts[-1], args.rounds)
 
     base = results[0]
     print()
@@ -138,6 +162,61 @@ def main() -> None:
         f"output identical across worker counts {counts}: {'yes' if same else 'NO'}"
         + ("" if same else f" ({len(differing)} files differ, e.g. {differing[:3]})")
     )
+    if args.baseline:
+        print()
+        print_baseline(args, count, counts[-1], walls)
+
+
+def cli_build_wall(checkout: Path, root: Path, out: Path, workers: int) -> float:
+    """Wall seconds of ``partgraph build-dataset`` run from ``checkout``'s code in a
+    fresh process; raises when the build fails."""
+    shutil.rmtree(out, ignore_errors=True)
+    command = [sys.executable, "-c", "from cli.main import cli; cli()", "build-dataset"]
+    command += [str(root), "--out", str(out), "--workers", str(workers)]
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    start = time.perf_counter()
+    subprocess.run(command, cwd=checkout, env=env, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def baseline_walls(
+    revision: str, root: Path, tmp: Path, workers: int, rounds: int
+) -> dict[str, float]:
+    """Best wall seconds of ``revision`` (a temporary git worktree) and of this checkout
+    building ``root``, alternating for ``rounds`` rounds (module docstring)."""
+    checkout = tmp / "baseline"
+    git = ["git", "-C", str(REPO), "worktree"]
+    subprocess.run(
+        [*git, "add", "--detach", str(checkout), revision], check=True, capture_output=True
+    )
+    best = {"baseline": float("inf"), "this checkout": float("inf")}
+    try:
+        for _ in range(rounds):
+            for side, code in (("baseline", checkout), ("this checkout", REPO)):
+                best[side] = min(best[side], cli_build_wall(code, root, tmp / "out-cli", workers))
+    finally:
+        subprocess.run([*git, "remove", "--force", str(checkout)], capture_output=True)
+    return best
+
+
+def print_baseline(args: argparse.Namespace, count: int, workers: int, walls: dict) -> None:
+    print(
+        f"same run, {workers} workers, best of {args.rounds} alternating rounds,"
+        " `partgraph build-dataset` in a fresh process:"
+    )
+    print("| code | wall s | shapes/s |")
+    print("|---|---|---|")
+    for side, wall in walls.items():
+        label = f"{side} ({args.baseline})" if side == "baseline" else side
+        print(f"| {label} | {wall:.2f} | {count / wall:.2f} |")
+    speedup = walls["baseline"] / walls["this checkout"]
+    wanted = ""
+    if args.preset in TARGET_SPEEDUPS:
+        rate, then = TARGET_SPEEDUPS[args.preset]
+        wanted = (
+            f"; the target asks {rate / then:.2f}x over {TARGET_BASELINE} ({rate:g} / {then:g})"
+        )
+    print(f"speed-up over {args.baseline}: {speedup:.2f}x{wanted}")
 
 
 if __name__ == "__main__":

@@ -89,6 +89,8 @@ def could_be_symmetric(a: PartGeometry, b: PartGeometry, threshold: float) -> bo
     skip the transform search; every pair that passes is fitted."""
     if abs(a.radius - b.radius) > threshold:
         return False
+    if a.copy[0] is b.copy[0]:  # copies of one part: equal measures pass any bound
+        return True
     return a.hull.may_be_within(b.hull, threshold)
 
 
