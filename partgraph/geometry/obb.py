@@ -479,7 +479,7 @@ def _grid_candidates(points: np.ndarray) -> list[np.ndarray]:
 def _volumes(points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """(B,) box volume of ``points`` (h, 3) in each frame of ``rotations`` (B, 3, 3)."""
     axes = np.swapaxes(rotations, -1, -2).reshape(-1, 3)  # every frame's axes as rows
-    return np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
+    return _products(_spans(points, axes).reshape(-1, 3))
 
 
 def _flush_candidates(data: _HullData) -> tuple[list[np.ndarray], list[float]]:
@@ -639,6 +639,12 @@ def _min_rectangle(points: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, fl
     return plane @ u2[best], float(area[best])
 
 
+def _products(extents: np.ndarray) -> np.ndarray:
+    """(...,) box volumes of extents (..., 3): the three products written out (the same
+    floats as ``np.prod`` over the last axis, which costs several times more)."""
+    return extents[..., 0] * extents[..., 1] * extents[..., 2]
+
+
 def _spans(points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(D,) extent of ``points`` (h, 3) along each direction (D, 3)."""
     # One product, reduced along whichever axis is longer: numpy reduces the long
@@ -697,7 +703,7 @@ def _pattern_search(
         angle = _STEP0 / 2.0**step
         axes = axis_rows[step] @ rotation.T  # every trial frame's axes as rows
         if spans is None:
-            vols = np.prod(_spans(points, axes).reshape(-1, 3), axis=1)
+            vols = _products(_spans(points, axes).reshape(-1, 3))
         else:
             vols = spans.volumes(axes, rotation, angle)
         best = int(np.argmin(vols))
@@ -739,7 +745,7 @@ class _NearSpans:
         for a, near in enumerate(self.near):
             proj = axes[a::3] @ near
             extent[:, a] = proj.max(axis=1) - proj.min(axis=1)
-        return np.prod(extent, axis=1)
+        return _products(extent)
 
     def _anchor(self, rotation: np.ndarray, window: float) -> None:
         self.turned, self.window = 0.0, window
@@ -781,7 +787,7 @@ def _pattern_search_many(
         current, step = rotations[active], levels[active]
         # Every trial frame's axes as rows (A * 26 * 3, 3), one product for all.
         axes = axis_rows[step] @ current.transpose(0, 2, 1)
-        vols = np.prod(_spans(points, axes.reshape(-1, 3)).reshape(len(active), -1, 3), axis=2)
+        vols = _products(_spans(points, axes.reshape(-1, 3)).reshape(len(active), -1, 3))
         best = np.argmin(vols, axis=1)
         best_vol = vols[np.arange(len(active)), best]
         moved = best_vol < volumes[active] * (1 - 1e-12)

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from partgraph.errors import PartgraphError
+from partgraph.geometry import vec3
 from partgraph.geometry.hull import may_be_translates
 from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance, sibling_gaps
@@ -170,13 +171,19 @@ def _remember_axes(
     for kind, params, _ in found:
         if kind != "ROT_SYM" or len(axes) >= MAX_KNOWN_AXES:
             continue
-        pivot, axis = np.array(params[:3]), np.array(params[3:6])
-        if not any(
-            abs(abs(float(axis @ u)) - 1.0) <= 1e-9
-            and np.linalg.norm(np.cross(pivot - p, u)) <= 1e-9 * scale
-            for p, u in axes
-        ):
-            axes.append((pivot, axis))
+        pivot, axis = params[:3], params[3:6]
+        # Plain floats: this runs for every rotation found.
+        if not any(_same_line(pivot, axis, p.tolist(), u.tolist(), scale) for p, u in axes):
+            axes.append((np.array(pivot), np.array(axis)))
+
+
+def _same_line(
+    pivot: vec3.Vec, axis: vec3.Vec, other_pivot: vec3.Vec, other_axis: vec3.Vec, scale: float
+) -> bool:
+    """Whether two axis lines (a point and a unit direction each) are one, to 1e-9."""
+    if abs(abs(vec3.dot(axis, other_axis)) - 1.0) > 1e-9:
+        return False
+    return vec3.norm(vec3.cross(vec3.sub(pivot, other_pivot), other_axis)) <= 1e-9 * scale
 
 
 def detect_from_geometry(

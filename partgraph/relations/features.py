@@ -196,6 +196,11 @@ class PartGeometry:
     def _sample_norms(self) -> np.ndarray:
         return np.einsum("ij,ij->i", self.samples, self.samples)
 
+    @cached_property
+    def _scaled_sample_rows(self) -> np.ndarray:
+        """(3, S) the samples times -2, as columns (the product in nearest_samples)."""
+        return -2.0 * self.samples.T
+
     def nearest_samples(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (M,) and index (M,) of the sample nearest to each of points (M, 3).
         Up to ``_DIRECT_NEAREST`` point-sample pairs, one pass over all samples (a
@@ -204,7 +209,7 @@ class PartGeometry:
         then measured to the sample found."""
         if len(points) * len(self.samples) > _DIRECT_NEAREST:
             return self.tree.query(points)
-        squared = points @ (-2.0 * self.samples.T)
+        squared = points @ self._scaled_sample_rows
         squared += self._sample_norms
         index = squared.argmin(axis=1)
         diff = points - self.samples[index]
