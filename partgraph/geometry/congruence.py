@@ -74,6 +74,11 @@ class _Entry:
         """Variances (3,) ascending and principal axes (3, 3) (columns) of the points."""
         return np.linalg.eigh(self.centred.T @ self.centred / len(self.centred))
 
+    @cached_property
+    def sorted_rows(self) -> np.ndarray:
+        """(H, 3) the centred points in lexicographic order."""
+        return self.centred.take(self.order, axis=0)
+
     @property
     def tree(self) -> cKDTree:
         if self._tree is None:
@@ -112,16 +117,21 @@ def moved_copy_mismatch(
     moved = source.vertices @ np.asarray(matrix).T + np.asarray(translation) - query.mean
     limit = tolerance * max(float(np.ptp(source.vertices, axis=0).max()), 1e-300)
     found = _correspondence(moved, query, limit)
+    count = len(target.vertices)
     if found is None or not np.array_equal(
-        _face_set(found[0][source.faces]), _face_set(target.faces)
+        _face_set(found[0][source.faces], count), _face_set(target.faces, count)
     ):
         return None
     return found[1]
 
 
-def _face_set(faces: np.ndarray) -> np.ndarray:
-    """Triangles (F, 3) as a sorted array of sorted vertex triples (winding ignored)."""
+def _face_set(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """Triangles (F, 3) over ``vertex_count`` vertices as a sorted array, one entry per
+    triangle's set of vertices (winding ignored): equal arrays, equal triangle sets.
+    Three indices below 2**21 make one int64 key (a 1-D sort, not a lexsort)."""
     rows = np.sort(faces, axis=1)
+    if vertex_count < 2**21:
+        return np.sort((rows[:, 0] * vertex_count + rows[:, 1]) * vertex_count + rows[:, 2])
     return rows[np.lexsort(rows.T[::-1])]
 
 
@@ -195,7 +205,7 @@ def _correspondence(
     one; else None. Both sorted lexicographically first (copies usually line up),
     then, when rounding reorders ties, nearest neighbours both ways."""
     order = np.lexsort(moved.T[::-1])
-    gaps = np.abs(moved[order] - query.centred[query.order])
+    gaps = np.abs(moved.take(order, axis=0) - query.sorted_rows)
     if gaps.max() <= limit:
         index = np.empty(len(moved), dtype=np.int64)
         index[order] = query.order
@@ -242,7 +252,7 @@ class CopyIndex:
                 continue
             matrix, index, mismatch = found
             if faces is not None and not np.array_equal(
-                _face_set(index[entry.faces]), _face_set(faces)
+                _face_set(index[entry.faces], len(points)), _face_set(faces, len(points))
             ):
                 continue
             return matrix, query.mean - matrix @ entry.mean, entry.value, mismatch

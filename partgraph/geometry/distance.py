@@ -198,7 +198,7 @@ def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
     )
     query = o3d.core.Tensor((pts - origin).astype(np.float32))
     primitive = scene.compute_closest_points(query)["primitive_ids"].numpy().astype(np.int64)
-    triangles = cleaned.vertices[cleaned.faces[primitive]]
+    triangles = cleaned.vertices[cleaned.faces.take(primitive, axis=0)]
     return point_triangle_distance(pts, triangles)
 
 
@@ -219,11 +219,11 @@ def faces_near_box(mesh: PartMesh, box: Box, margin: float) -> np.ndarray:
     reach = (half + margin) * (1.0 + 1e-9) + 1e-12 * (float(half.max()) + margin)
     # Outcodes (Cohen-Sutherland): one bit per side of the grown box a vertex is beyond;
     # a triangle whose three vertices share a bit lies wholly beyond that side.
-    bits = np.array([1, 2, 4], dtype=np.uint8)
-    codes = ((local < -reach) * bits).sum(axis=1, dtype=np.uint8) | (
-        (local > reach) * (bits << 3)
-    ).sum(axis=1, dtype=np.uint8)
-    corner = codes[mesh.faces]
+    codes = np.zeros(len(local), dtype=np.uint8)
+    for axis in range(3):  # columns one at a time: reductions over rows of 3 are slow
+        codes |= (local[:, axis] < -reach[axis]).astype(np.uint8) << axis
+        codes |= (local[:, axis] > reach[axis]).astype(np.uint8) << (axis + 3)
+    corner = codes.take(mesh.faces)
     return (corner[:, 0] & corner[:, 1] & corner[:, 2]) == 0
 
 

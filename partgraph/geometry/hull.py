@@ -113,8 +113,8 @@ def _mean_width_3d(hull: ConvexHull) -> float:
         mine = np.arange(len(other)) < other
         a = hull.simplices[mine, (slot + 1) % 3]
         b = hull.simplices[mine, (slot + 2) % 3]
-        length = np.linalg.norm(hull.points[a] - hull.points[b], axis=1)
-        cos = np.einsum("ij,ij->i", normals[mine], normals[other[mine]])
+        length = np.linalg.norm(hull.points.take(a, axis=0) - hull.points.take(b, axis=0), axis=1)
+        cos = np.einsum("ij,ij->i", normals[mine], normals.take(other[mine], axis=0))
         total += float(np.sum(length * np.arccos(np.clip(cos, -1.0, 1.0))))
     return total / (4.0 * math.pi)
 
@@ -154,7 +154,7 @@ def hull_points(points: np.ndarray, hull: ConvexHull | None = None) -> np.ndarra
     if len(x) <= 4:
         return x
     hull = hull if hull is not None else convex_hull(x)
-    return x[hull.vertices] if hull is not None else unique_rows(x)[0]
+    return x.take(hull.vertices, axis=0) if hull is not None else unique_rows(x)[0]
 
 
 def hull_measures(vertices: np.ndarray) -> HullMeasures:

@@ -14,8 +14,9 @@ from partgraph.hierarchy import PartMesh, Shape
 
 def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) area of each triangle, in squared shape units."""
-    v = vertices[faces]
-    a, b = v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]
+    # `take` gathers rows far faster than fancy indexing on large meshes (same values).
+    v0, v1, v2 = (vertices.take(faces[:, k], axis=0) for k in range(3))
+    a, b = v1 - v0, v2 - v0
     # The cross product by components: np.cross costs ~30 us a call on small arrays.
     x = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
     y = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]

@@ -134,7 +134,7 @@ def fit_obb(vertices: np.ndarray, hull: ConvexHull | None = None) -> Box:
     if hull is None:
         return _canonical_box(origin, _low_rank_frame(x, scale), x)
     rotation = _search(x, hull)
-    return _canonical_box(origin, rotation, x[hull.vertices])
+    return _canonical_box(origin, rotation, x.take(hull.vertices, axis=0))
 
 
 def box_in_frame(vertices: np.ndarray, rotation: np.ndarray) -> Box:
@@ -261,8 +261,8 @@ class _HullData:
     def __init__(self, x: np.ndarray, hull: ConvexHull) -> None:
         rows = np.full(len(x), -1)
         rows[hull.vertices] = np.arange(len(hull.vertices))
-        self.points = x[hull.vertices]
-        simplices = rows[hull.simplices]
+        self.points = x.take(hull.vertices, axis=0)
+        simplices = rows.take(hull.simplices)
         face, slot = np.nonzero(hull.neighbors > np.arange(len(simplices))[:, None])
         other = hull.neighbors[face, slot]
         # The edge shared with neighbour `slot` is the face minus its vertex `slot`.
@@ -272,6 +272,11 @@ class _HullData:
         self.edge_faces = np.stack([face, other], axis=1)
         self.normals = hull.equations[:, :3]
         self._hull = hull
+
+    @cached_property
+    def edge_normals(self) -> tuple[np.ndarray, np.ndarray]:
+        """The unit normals (E, 3) of each edge's first and second face."""
+        return tuple(self.normals.take(self.edge_faces[:, k], axis=0) for k in range(2))
 
     @cached_property
     def areas(self) -> np.ndarray:
@@ -289,7 +294,7 @@ def _reduced_hull(x: np.ndarray, hull: ConvexHull, size: int) -> ConvexHull:
     dirs = np.stack(
         [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1
     )
-    extreme = _extreme_rows(dirs, x[hull.vertices])
+    extreme = _extreme_rows(dirs, x.take(hull.vertices, axis=0))
     chosen = x[hull.vertices[extreme]]
     try:
         return ConvexHull(chosen)
@@ -573,10 +578,13 @@ def _silhouette_rectangles(data: _HullData, axes: np.ndarray) -> tuple[np.ndarra
     side along the projection of a silhouette edge (an edge whose two faces lie on
     opposite sides relative to the axis)."""
     tol = 1e-10
-    front_a = data.normals[data.edge_faces[:, 0]] @ axes.T > tol
-    front_b = data.normals[data.edge_faces[:, 1]] @ axes.T > tol
+    normals_a, normals_b = data.edge_normals
+    front_a = normals_a @ axes.T > tol
+    front_b = normals_b @ axes.T > tol
     edge, k = np.nonzero(front_a != front_b)
-    vec = data.points[data.edges[edge, 1]] - data.points[data.edges[edge, 0]]
+    vec = data.points.take(data.edges[edge, 1], axis=0) - data.points.take(
+        data.edges[edge, 0], axis=0
+    )
     vec -= axes[k] * np.einsum("ij,ij->i", vec, axes[k])[:, None]
     length = np.linalg.norm(vec, axis=1)
     ok = length > 1e-12 * (np.ptp(data.points, axis=0).max() or 1.0)
@@ -610,7 +618,7 @@ def _rim(data: _HullData, axis: np.ndarray) -> np.ndarray:
     non-negative mix of its faces' normals, so they cannot all face one way; the
     tolerance only adds vertices."""
     facing = data.normals @ axis
-    a, b = facing[data.edge_faces[:, 0]], facing[data.edge_faces[:, 1]]
+    a, b = facing.take(data.edge_faces[:, 0]), facing.take(data.edge_faces[:, 1])
     straddle = (np.minimum(a, b) <= 1e-9) & (np.maximum(a, b) >= -1e-9)
     rim = np.zeros(len(data.points), dtype=bool)
     rim[data.edges[straddle].ravel()] = True

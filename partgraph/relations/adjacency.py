@@ -102,12 +102,19 @@ def _vertex_gap(
     """The smallest distance between a vertex of a's triangles ``faces_a`` and one of
     b's ``faces_b`` ((F,) bool each), or ``limit`` when none is closer: two surface
     points, so an upper bound of the surface distance."""
-    points_a = a.mesh.vertices[np.unique(a.mesh.faces[faces_a])]
-    points_b = b.mesh.vertices[np.unique(b.mesh.faces[faces_b])]
+    points_a, points_b = _corners_of(a, faces_a), _corners_of(b, faces_b)
     if len(points_a) > len(points_b):
         points_a, points_b = points_b, points_a
     gaps, _ = cKDTree(points_b).query(points_a, distance_upper_bound=limit)
     return min(float(gaps.min()), limit)
+
+
+def _corners_of(part: PartGeometry, faces: np.ndarray) -> np.ndarray:
+    """The distinct vertices (K, 3) of the part's triangles ``faces`` ((F,) bool), in
+    vertex order (a mask, not a sort: the same rows as ``np.unique`` of the indices)."""
+    used = np.zeros(len(part.mesh.vertices), dtype=bool)
+    used[part.mesh.faces[faces].ravel()] = True
+    return part.mesh.vertices.take(np.flatnonzero(used), axis=0)
 
 
 def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
@@ -121,7 +128,8 @@ def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
     edges = np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]])
     edges = edges[edges[:, 0] < edges[:, 1]]
     edges = edges[:: max(1, -(-len(edges) // CROSSING_EDGES))]
-    return b.crossed_by(a.mesh.vertices[edges[:, 0]], a.mesh.vertices[edges[:, 1]])
+    vertices = a.mesh.vertices
+    return b.crossed_by(vertices.take(edges[:, 0], axis=0), vertices.take(edges[:, 1], axis=0))
 
 
 def adjacency_distance(

@@ -46,18 +46,20 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
     Returns the area, the centroid (3,) and the covariance (3, 3) of a point drawn
     uniformly on the surface (closed-form per triangle, so no sampling noise).
     """
-    tri = mesh.vertices[mesh.faces]
+    # Each corner's coordinates (F, 3), gathered with `take` (far faster than fancy
+    # indexing on large meshes; the same values).
+    corners = [mesh.vertices.take(mesh.faces[:, k], axis=0) for k in range(3)]
     areas = mesh.face_areas
     total = float(areas.sum())
     if total <= 0:
         raise ValueError("surface_moments: the mesh has zero area")
-    corner_sum = tri.sum(axis=1)
+    corner_sum = corners[0] + corners[1] + corners[2]
     centroid = areas @ corner_sum / (3.0 * total)
     # E[x x^T] on a triangle = (sum_i v_i v_i^T + s s^T) / 12 with s the corner sum;
     # the area-weighted sums over triangles as (3, F) @ (F, 3) products.
     second = (areas[:, None] * corner_sum).T @ corner_sum
-    for k in range(3):
-        second += (areas[:, None] * tri[:, k]).T @ tri[:, k]
+    for corner in corners:
+        second += (areas[:, None] * corner).T @ corner
     return total, centroid, second / (12.0 * total) - np.outer(centroid, centroid)
 
 
