@@ -180,7 +180,7 @@ class Edge:
     def __post_init__(self) -> None:
         if self.type not in EDGE_TYPES:
             raise ValueError(f"unknown edge type {self.type!r}; expected one of {EDGE_TYPES}")
-        object.__setattr__(self, "params", tuple(float(p) for p in self.params))
+        object.__setattr__(self, "params", tuple(map(float, self.params)))
         object.__setattr__(self, "dist", float(self.dist))
 
 

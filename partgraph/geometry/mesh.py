@@ -30,10 +30,13 @@ def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     (unique rows (U, K) in lexicographic order, index (U,) of each one's first
     occurrence, inverse (N,) with ``unique[inverse] == rows``)."""
     order = np.lexsort(rows.T[::-1])  # stable: equal rows keep their input order
-    ordered = rows[order]
+    ordered = rows.take(order, axis=0)
     new = np.empty(len(rows), dtype=bool)
     new[0] = True
-    np.any(ordered[1:] != ordered[:-1], axis=1, out=new[1:])
+    # Column by column: a reduction over rows of a few entries is slow in numpy.
+    np.not_equal(ordered[1:, 0], ordered[:-1, 0], out=new[1:])
+    for k in range(1, rows.shape[1]):
+        new[1:] |= ordered[1:, k] != ordered[:-1, k]
     inverse = np.empty(len(rows), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     return ordered[new], order[new], inverse
@@ -45,7 +48,7 @@ def merge_duplicate_vertices(mesh: PartMesh) -> PartMesh:
     if len(mesh.vertices) == 0:
         return mesh
     unique, _, inverse = unique_rows(mesh.vertices)
-    return PartMesh(unique, inverse[mesh.faces])
+    return PartMesh(unique, inverse.take(mesh.faces))
 
 
 def remove_duplicate_faces(mesh: PartMesh) -> PartMesh:
@@ -53,7 +56,7 @@ def remove_duplicate_faces(mesh: PartMesh) -> PartMesh:
     twice with opposite orientation becomes one. The first occurrence is kept."""
     if len(mesh.faces) == 0:
         return mesh
-    return PartMesh(mesh.vertices, mesh.faces[_first_of_each_face(mesh)])
+    return PartMesh(mesh.vertices, mesh.faces.take(_first_of_each_face(mesh), axis=0))
 
 
 def _first_of_each_face(mesh: PartMesh) -> np.ndarray:
@@ -94,7 +97,7 @@ def remove_unreferenced_vertices(mesh: PartMesh) -> PartMesh:
     used = np.zeros(len(mesh.vertices), dtype=bool)
     used[mesh.faces.reshape(-1)] = True
     remap = np.cumsum(used) - 1
-    return PartMesh(mesh.vertices[used], remap[mesh.faces])
+    return PartMesh(mesh.vertices[used], remap.take(mesh.faces))
 
 
 def clean_mesh(mesh: PartMesh) -> PartMesh:
@@ -114,8 +117,8 @@ def _without_duplicates(mesh: PartMesh) -> PartMesh:
     the input's, kept (the same corners in the same order give the same floats)."""
     if len(mesh.faces):
         keep = _first_of_each_face(mesh)
-        areas = mesh.face_areas[keep]
-        mesh = remove_unreferenced_vertices(PartMesh(mesh.vertices, mesh.faces[keep]))
+        areas = mesh.face_areas.take(keep)
+        mesh = remove_unreferenced_vertices(PartMesh(mesh.vertices, mesh.faces.take(keep, axis=0)))
     else:
         areas = np.zeros(0)
         mesh = remove_unreferenced_vertices(mesh)

@@ -233,9 +233,13 @@ def axis_angle_of(m: vec3.Mat) -> tuple[vec3.Vec, float]:
     if cos > 0:
         return (0.0, 0.0, 1.0), 0.0
     # Angle ~pi: the symmetric part is cos I + (1 - cos) u u^T, so every column of
-    # sym - cos I is a multiple of u; the longest is the best conditioned.
+    # sym - cos I is a multiple of u; the longest is the best conditioned. Written out
+    # (half-turns are the commonest rotation between siblings).
+    xy, xz, yz = (m[0][1] + m[1][0]) / 2.0, (m[0][2] + m[2][0]) / 2.0, (m[1][2] + m[2][1]) / 2.0
     outer = [
-        [(m[i][j] + m[j][i]) / 2.0 - (cos if i == j else 0.0) for j in range(3)] for i in range(3)
+        [(m[0][0] + m[0][0]) / 2.0 - cos, xy, xz],
+        [xy, (m[1][1] + m[1][1]) / 2.0 - cos, yz],
+        [xz, yz, (m[2][2] + m[2][2]) / 2.0 - cos],
     ]
     axis = vec3.unit(vec3.longest_column(outer))
     return (axis if axis[vec3.largest_component(axis)] > 0 else vec3.scale(axis, -1.0)), math.pi
