@@ -61,13 +61,21 @@ class _Entry:
         self.centred = points - self.mean
         self.faces = faces
         self.radii = np.sort(np.linalg.norm(self.centred, axis=1))
-        # Each coordinate's values, sorted: a signed permutation permutes (and negates)
-        # these columns, so they rule out most permutations before any point query.
-        self.columns = np.sort(self.centred, axis=0)
-        self.order = np.lexsort(self.centred.T[::-1])
         self.scale = float(np.ptp(points, axis=0).max())
         self.value = value
         self._tree: cKDTree | None = None
+
+    # Lazily: most queries fail on the radii first.
+    @cached_property
+    def columns(self) -> np.ndarray:
+        """Each coordinate's values, sorted: a signed permutation permutes (and negates)
+        these columns, so they rule out most permutations before any point query."""
+        return np.sort(self.centred, axis=0)
+
+    @cached_property
+    def order(self) -> np.ndarray:
+        """(H,) the rows of the centred points in lexicographic order."""
+        return np.lexsort(self.centred.T[::-1])
 
     @cached_property
     def principal(self) -> tuple[np.ndarray, np.ndarray]:
