@@ -214,7 +214,7 @@ class PartGeometry:
         squared = points @ self._scaled_sample_rows
         squared += self._sample_norms
         index = squared.argmin(axis=1)
-        diff = points - self.samples[index]
+        diff = points - self.samples.take(index, axis=0)
         return np.sqrt(np.einsum("ij,ij->i", diff, diff)), index
 
     # -- exact queries ---------------------------------------------------
