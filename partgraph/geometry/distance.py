@@ -287,7 +287,7 @@ def _circumsphere(points: list[vec3.Vec]) -> tuple[vec3.Vec, float] | None:
     a = [vec3.sub(p, p0) for p in points[1:]]
     if k == 1:
         g = vec3.dot(a[0], a[0])
-        if abs(g) <= 1e-20 * abs(g):
+        if g == 0.0:  # the two points coincide
             return None
         coeff = [(0.5 * g) / g]
     elif k == 2:
