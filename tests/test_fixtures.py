@@ -57,7 +57,33 @@ def test_committed_set_is_what_the_generator_writes(tmp_path):
         + [str(930000 + i) for i in range(8)]
     )
     generate(tmp_path, 30, seed=0)
-    assert tree_files(tmp_path / "data_v0") == tree_files(COMMITTED)
+    written, committed = tree_files(tmp_path / "data_v0"), tree_files(COMMITTED)
+    assert written.keys() == committed.keys()
+    for name, data in committed.items():
+        if name.endswith("ground_truth.json"):
+            # Its params and radii come out of linear algebra whose last bits depend on
+            # the CPU's SIMD kernels (an AVX2 machine differs from an AVX-512 one in a
+            # few), unlike the shape files, which are the same bytes everywhere.
+            assert_close_json(json.loads(written[name]), json.loads(data), name)
+        else:
+            assert written[name] == data, name
+
+
+def assert_close_json(got, want, where: str, tol: float = 1e-12) -> None:
+    """The same JSON tree, floats within ``tol`` (absolute, the fixtures' unit scale)."""
+    assert type(got) is type(want), where
+    if isinstance(want, dict):
+        assert got.keys() == want.keys(), where
+        for key in want:
+            assert_close_json(got[key], want[key], f"{where}/{key}", tol)
+    elif isinstance(want, list):
+        assert len(got) == len(want), where
+        for k, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_close_json(g, w, f"{where}[{k}]", tol)
+    elif isinstance(want, float):
+        assert abs(got - want) <= tol, f"{where}: {got} != {want}"
+    else:
+        assert got == want, where
 
 
 def test_same_seed_same_bytes_other_seed_other_shapes(tmp_path):

@@ -17,6 +17,11 @@ from partgraph_model.metrics.reconstruction import (
     top_down_matching,
 )
 
+ZERO = 1e-7
+"""A chamfer between identical boxes: its squared distances come out of the expansion
+|a|^2 + |b|^2 - 2 a.b in float64, whose rounding (about 1e-16 of the squared unit-scale
+coordinates, more or less by the CPU's BLAS kernels) the square root lifts to ~1e-8."""
+
 
 def _leg_base(shape: Shape) -> Part:
     return shape.root.children[2].children[0]
@@ -25,10 +30,10 @@ def _leg_base(shape: Shape) -> Part:
 def test_identical_shapes_score_zero():
     shape = toy_chair()
     e = reconstruction_errors(shape, clone(shape))
-    assert e.e_p == pytest.approx(0.0, abs=1e-9)
+    assert e.e_p == pytest.approx(0.0, abs=ZERO)
     assert e.e_h == 0.0 and e.e_r == 0.0
-    assert e.e_rc == pytest.approx(0.0, abs=1e-9)
-    assert e.e_gc == pytest.approx(0.0, abs=1e-9)
+    assert e.e_rc == pytest.approx(0.0, abs=ZERO)
+    assert e.e_gc == pytest.approx(0.0, abs=ZERO)
     assert e.matched == e.input_parts == e.reconstructed_parts == 9
 
 
@@ -44,7 +49,7 @@ def test_child_order_does_not_matter():
     rec.reindex()
     e = reconstruction_errors(shape, rec)
     assert (e.e_h, e.e_r) == (0.0, 0.0)
-    assert e.e_p == pytest.approx(0.0, abs=1e-9)
+    assert e.e_p == pytest.approx(0.0, abs=ZERO)
 
 
 def test_missing_part_gives_exact_hierarchy_error():
@@ -58,7 +63,7 @@ def test_missing_part_gives_exact_hierarchy_error():
     assert e.e_h == pytest.approx(1 / 9)
     # 3 reconstructed edges, all correct; 4 input edges: F1 = 2 * 3 / (3 + 4).
     assert e.e_r == pytest.approx(1 - 6 / 7)
-    assert e.e_p == pytest.approx(0.0, abs=1e-9)
+    assert e.e_p == pytest.approx(0.0, abs=ZERO)
     # An extra reconstructed part counts the same way.
     extra = clone(shape)
     extra.root.children.append(Part("chair_arm", box=aabb([0.6, 0.3, 0], [0.1, 0.1, 0.8])))
@@ -76,7 +81,7 @@ def test_swapped_edge_type_changes_relation_and_consistency_errors():
     # Mirroring the seat slab through the plane between the centres gives a slab, not the
     # four thin legs: the reconstructed edges are inconsistent, the input ones still hold.
     assert e.e_rc > 0.1 / 4
-    assert e.e_gc == pytest.approx(0.0, abs=1e-9)
+    assert e.e_gc == pytest.approx(0.0, abs=ZERO)
     # Reversing an edge's direction is the same relation.
     flipped = clone(shape)
     flipped.root.edges[1] = Edge(2, 0, "ADJ")
@@ -91,7 +96,7 @@ def test_no_edges_anywhere_is_perfect_and_consistency_is_undefined():
     assert e.e_r == 0.0 and e.e_rc is None and e.e_gc is None
     s = summarize([e, reconstruction_errors(toy_chair(), clone(toy_chair()))])
     assert s["shapes"] == 2 and s["shapes_with_input_edges"] == 1
-    assert s["E_gc"] == pytest.approx(0.0, abs=1e-9)
+    assert s["E_gc"] == pytest.approx(0.0, abs=ZERO)
 
 
 def test_adjacency_gap_is_exact():
