@@ -74,6 +74,31 @@ def test_a_round_part_turned_about_a_slanted_axis_is_left_to_the_symmetry_search
     assert copy_transform(rod, rod @ _turn(0.7, [1.0, 1.0, 0.0]).T) is None
 
 
+def test_a_mirrored_box_is_a_copy_through_the_motion_that_carries_its_triangles():
+    """A box and its mirror image (mirrored vertices, triangles wound back): its corners
+    also match under a translation, whose triangles do not correspond (the diagonals of
+    four faces run the other way); the index tries the next motions."""
+    corners = np.array([[x, y, z] for x in (0, 0.3) for y in (0, 0.1) for z in (0, 0.5)])
+    faces = np.array(
+        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    )  # fmt: skip
+    mirrored = corners @ MIRROR_X.T + [1.0, 0.0, 0.0]
+    index = CopyIndex()
+    index.add(corners, "box", faces)
+    assert CopyIndex().find(corners, faces) is None  # empty index
+    found = index.find(mirrored, faces[:, ::-1])
+    assert found is not None
+    matrix, offset, value, mismatch = found
+    assert value == "box" and mismatch == pytest.approx(0.0, abs=1e-12)
+    moved = corners @ matrix.T + offset
+    np.testing.assert_allclose(moved[np.lexsort(moved.T)], mirrored[np.lexsort(mirrored.T)])
+    assert not np.array_equal(matrix, np.eye(3))  # not the translation
+    # A translated copy with the same triangles is found through the translation.
+    matrix, offset, _, _ = index.find(corners + [0.7, 0.0, 0.0], faces)
+    np.testing.assert_array_equal(matrix, np.eye(3))
+
+
 def test_copy_index_returns_the_first_registered_match():
     index = CopyIndex()
     source = _irregular()

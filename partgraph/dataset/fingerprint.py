@@ -25,7 +25,7 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 6
+BUILD_FORMAT = 7
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
 share their original's box frame, rotations tried first as half-turns; 4: the faster
 box search (a few boxes of large hulls turn to another frame of equal or smaller
@@ -38,7 +38,10 @@ an axis found between other siblings tried before a search (a ring of legs may t
 other of two equivalent turns), translations pre-filtered by directional widths, and a
 flush box within 1e-4 of the hull's volume taken without a search (boxes move by ~1e-10),
 and copies turned by any motion found through their principal axes (their boxes are the
-original's moved; errors between them are measured once)."""
+original's moved; errors between them are measured once); 7: sibling copies found when
+only some of the motions that match their vertices carry their triangles too (a mirrored
+box; errors between such copies are then measured on the original's samples, so sampled
+errors move, and a pair may take another equivalent half-turn axis)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

@@ -26,6 +26,7 @@ coordinates); callers get the actual mismatch.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from functools import cached_property
 
 import numpy as np
@@ -143,41 +144,47 @@ def _face_set(faces: np.ndarray, vertex_count: int) -> np.ndarray:
     return rows[np.lexsort(rows.T[::-1])]
 
 
-def _match(
+def _matches(
     entry: _Entry, query: _Entry, tolerance: float
-) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(P, index, mismatch): P as in :func:`copy_transform` taking ``entry`` onto
-    ``query``, for each entry point the row of ``query`` it lands on, and the largest
-    distance between matched points; None when no motion matches."""
+) -> Iterator[tuple[np.ndarray, np.ndarray, float]]:
+    """Each (P, index, mismatch) with P as in :func:`copy_transform` taking ``entry``
+    onto ``query`` (for each entry point the row of ``query`` it lands on, and the
+    largest distance between matched points), the cheapest first. A symmetric set
+    has several: a box's corners match under 8 signed permutations, and only some
+    carry its triangles onto the copy's (a mirrored copy's diagonals run the other
+    way under a translation)."""
     if query.centred.shape != entry.centred.shape or len(query.centred) == 0:
-        return None
+        return
     limit = tolerance * max(entry.scale, 1e-300)
     # Distances to the mean do not change under any of the candidate motions.
     if np.abs(query.radii - entry.radii).max() > limit:
-        return None
+        return
     in_order = query.centred - entry.centred
     if np.abs(in_order).max() <= limit:  # translated, vertices in the same order
-        return np.eye(3), np.arange(len(query.centred)), _largest(in_order)
+        yield np.eye(3), np.arange(len(query.centred)), _largest(in_order)
     # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
     same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
     flipped = np.abs(query.columns[:, :, None] + entry.columns[::-1, None, :]).max(axis=0)
     can = {1.0: same, -1.0: flipped <= limit}
+    matched = False
     for matrix in _SIGNED:
         rows, cols = np.nonzero(matrix)
         if not all(can[matrix[i, j]][i, j] for i, j in zip(rows, cols, strict=True)):
             continue
         found = _correspondence(entry.centred @ matrix.T, query, limit)
         if found is not None:
-            return matrix.copy(), *found
-    return _principal_match(entry, query, limit)
+            matched = True
+            yield matrix.copy(), *found
+    if not matched:
+        yield from _principal_matches(entry, query, limit)
 
 
-def _principal_match(
+def _principal_matches(
     entry: _Entry, query: _Entry, limit: float
-) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """:func:`_match` for any motion, through the principal axes (module docstring):
-    (M, index, mismatch) or None (the axes too close to tell apart, or no match)."""
+) -> Iterator[tuple[np.ndarray, np.ndarray, float]]:
+    """:func:`_matches` for any motion, through the principal axes (module docstring):
+    nothing when the axes are too close to tell apart or no motion matches."""
     values, frame = entry.principal
     query_values, query_frame = query.principal
     spread = float(values[-1])
@@ -185,9 +192,9 @@ def _principal_match(
     # 2 x radius x limit.
     slack = 4.0 * float(entry.radii[-1]) * limit
     if spread <= 0.0 or np.diff(values).min() < PRINCIPAL_GAP * spread:
-        return None
+        return
     if np.abs(values - query_values).max() > slack:
-        return None
+        return
     rough_limit = 1e-2 * max(entry.scale, 1e-300)
     for signs in _AXIS_SIGNS:
         rough = query_frame @ signs @ frame.T
@@ -201,8 +208,7 @@ def _principal_match(
             turn = vt.T @ np.diag([1.0, 1.0, -1.0]) @ u.T
         found = _correspondence(entry.centred @ turn.T, query, limit)
         if found is not None:
-            return turn, *found
-    return None
+            yield turn, *found
 
 
 def _correspondence(
@@ -252,18 +258,17 @@ class CopyIndex:
         if not entries:
             return None
         query = _Entry(np.asarray(points, dtype=np.float64), None, faces)
+        wanted = None  # the query's face set, once a vertex match needs it
         for k, entry in enumerate(entries):
             if isinstance(entry, tuple):
                 entry = entries[k] = _Entry(np.asarray(entry[0], dtype=np.float64), *entry[1:])
-            found = _match(entry, query, self.tolerance)
-            if found is None:
-                continue
-            matrix, index, mismatch = found
-            if faces is not None and not np.array_equal(
-                _face_set(index[entry.faces], len(points)), _face_set(faces, len(points))
-            ):
-                continue
-            return matrix, query.mean - matrix @ entry.mean, entry.value, mismatch
+            for matrix, index, mismatch in _matches(entry, query, self.tolerance):
+                if faces is not None:
+                    if wanted is None:
+                        wanted = _face_set(faces, len(points))
+                    if not np.array_equal(_face_set(index[entry.faces], len(points)), wanted):
+                        continue  # the vertices match, the triangles do not: try the next
+                return matrix, query.mean - matrix @ entry.mean, entry.value, mismatch
         return None
 
 
