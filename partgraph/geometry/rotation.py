@@ -237,9 +237,9 @@ def axis_angle_of(m: vec3.Mat) -> tuple[vec3.Vec, float]:
     # (half-turns are the commonest rotation between siblings).
     xy, xz, yz = (m[0][1] + m[1][0]) / 2.0, (m[0][2] + m[2][0]) / 2.0, (m[1][2] + m[2][1]) / 2.0
     outer = [
-        [(m[0][0] + m[0][0]) / 2.0 - cos, xy, xz],
-        [xy, (m[1][1] + m[1][1]) / 2.0 - cos, yz],
-        [xz, yz, (m[2][2] + m[2][2]) / 2.0 - cos],
+        [m[0][0] - cos, xy, xz],
+        [xy, m[1][1] - cos, yz],
+        [xz, yz, m[2][2] - cos],
     ]
     axis = vec3.unit(vec3.longest_column(outer))
     return (axis if axis[vec3.largest_component(axis)] > 0 else vec3.scale(axis, -1.0)), math.pi
