@@ -160,15 +160,16 @@ def _matches(
     if np.abs(query.radii - entry.radii).max() > limit:
         return
     in_order = query.centred - entry.centred
-    if np.abs(in_order).max() <= limit:  # translated, vertices in the same order
+    matched = bool(np.abs(in_order).max() <= limit)  # translated, vertices in the same order
+    if matched:
         yield np.eye(3), np.arange(len(query.centred)), _largest(in_order)
     # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
     same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
     flipped = np.abs(query.columns[:, :, None] + entry.columns[::-1, None, :]).max(axis=0)
     can = {1.0: same, -1.0: flipped <= limit}
-    matched = False
-    for matrix in _SIGNED:
+    # _SIGNED[0] is the identity, already yielded for vertices in the same order.
+    for matrix in _SIGNED[1:] if matched else _SIGNED:
         rows, cols = np.nonzero(matrix)
         if not all(can[matrix[i, j]][i, j] for i, j in zip(rows, cols, strict=True)):
             continue
