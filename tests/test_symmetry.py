@@ -377,3 +377,43 @@ def test_pairs_between_two_classes_of_copies_share_fits_by_relative_position(mon
         (alone,) = detect_sibling_relations([row[e.part_a], row[e.part_b]], ["slat"] * 2, config)
         np.testing.assert_allclose(e.params, alone.params, atol=1e-5)
         assert e.dist == pytest.approx(alone.dist, abs=1e-5)
+
+
+def test_a_motion_that_undoes_itself_is_measured_one_way(monkeypatch):
+    """A mirror or a half-turn of a part onto itself maps the samples back where it maps
+    them forward, so its two-way error and score are measured one way (one closest-point
+    query, one nearest-sample pass) and equal the two-way values; a quarter turn, which
+    is no inverse of itself, is measured both ways."""
+    from partgraph.relations.features import PartGeometry
+    from partgraph.relations.symmetry import _sample_scores, fitting_error
+
+    part = prepare_part(_bracket())  # no symmetry of its own: every error below is large
+    centre = part.centroid
+    up = np.array([0.0, 0.0, 1.0])
+    motions = {
+        "mirror": (reflection_transform(centre, np.array([1.0, 0.0, 0.0])), 1),
+        "half-turn": (rotation_transform(centre, up, np.pi), 1),
+        "quarter turn": (rotation_transform(centre, up, np.pi / 2), 2),
+    }
+    calls = []
+    for method in ("surface_distance_to", "nearest_samples"):
+        original = getattr(PartGeometry, method)
+        monkeypatch.setattr(
+            PartGeometry,
+            method,
+            lambda self, pts, _m=method, _o=original: calls.append(_m) or _o(self, pts),
+        )
+    spacing = np.sqrt(part.area / len(part.samples))
+    for name, ((matrix, translation), queries) in motions.items():
+        calls.clear()
+        error = fitting_error(part, part, matrix, translation, points=128, reuse=False)
+        score = _sample_scores(part, part, [(matrix, translation)], 32, two_sided=True)[0]
+        assert calls.count("surface_distance_to") == queries, name
+        assert calls.count("nearest_samples") == queries, name
+        # Both ways, in full (equal to the closest points' float32 rounding).
+        inverse = (matrix.T, -matrix.T @ translation)
+        moved = [part.samples[:128] @ m.T + t for m, t in ((matrix, translation), inverse)]
+        both = max(part.surface_distance_to(points).max() for points in moved)
+        both_score = max(part.nearest_samples(points[:32])[0].mean() for points in moved)
+        assert error > 0.01 and error == pytest.approx(both, abs=1e-6), name
+        assert score == pytest.approx(both_score - spacing, abs=1e-6), name

@@ -25,7 +25,7 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 7
+BUILD_FORMAT = 8
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
 share their original's box frame, rotations tried first as half-turns; 4: the faster
 box search (a few boxes of large hulls turn to another frame of equal or smaller
@@ -41,7 +41,9 @@ and copies turned by any motion found through their principal axes (their boxes 
 original's moved; errors between them are measured once); 7: sibling copies found when
 only some of the motions that match their vertices carry their triangles too (a mirrored
 box; errors between such copies are then measured on the original's samples, so sampled
-errors move, and a pair may take another equivalent half-turn axis)."""
+errors move, and a pair may take another equivalent half-turn axis); 8: a part's motion
+onto itself that is its own inverse (a mirror, a half-turn) measured one way only (errors
+and scores move at the rounding of the closest points, ~1e-15 on the fixtures)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

@@ -266,6 +266,8 @@ def fitting_error(
     from the reference onto itself is measured once and reused: the two surfaces
     are the reference's moved, so the two errors differ by at most twice the copies'
     mismatch (``PartGeometry.copy_mismatch``). ``reuse=False`` measures on a and b.
+    A motion of a part onto itself that undoes itself (a mirror, a half-turn:
+    :func:`_undo_themselves`) is measured one way, both directions being one.
     """
     pulled = _pulled_back(a, b, matrix, translation) if reuse else None
     if pulled is None:
@@ -319,7 +321,7 @@ def _measured_error(
     pts_b = b.dense_samples if dense else b.samples[:points]
     forward = b.surface_distance_to(apply_transform(pts_a, matrix, translation))
     error = _upper(forward, quantile)
-    if error > stop_above:
+    if error > stop_above or (a is b and _undo_themselves(a, matrix[None], translation[None])[0]):
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
     backward = a.surface_distance_to(apply_transform(pts_b, inv_m, inv_t))
@@ -375,13 +377,37 @@ def _sample_scores(
     n = len(transforms)
     fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
     score = b.nearest_samples(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
-    if two_sided:
-        inv_mats = np.transpose(mats, (0, 2, 1))
-        inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans)
+    back = ~_undo_themselves(a, mats, trans) if a is b else np.ones(n, dtype=bool)
+    if two_sided and back.any():
+        inv_mats = np.transpose(mats[back], (0, 2, 1))
+        inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans[back])
         bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
-        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
-        score = np.maximum(score, bwd)
+        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(len(inv_mats), -1).mean(axis=1)
+        score[back] = np.maximum(score[back], bwd)
     return score - np.sqrt(max(a.area, b.area) / len(a.samples))
+
+
+SELF_INVERSE_TOLERANCE = 1e-9
+"""How far (relative to the part's radius) a motion of a part onto itself may move the
+part's points when done twice and still count as its own inverse (:func:`_undo_themselves`):
+far below the float32 rounding of the exact closest points (~1e-7)."""
+
+
+def _undo_themselves(
+    part: PartGeometry, matrices: np.ndarray, translations: np.ndarray
+) -> np.ndarray:
+    """(C,) bool: whether each motion ``x -> M x + t`` ((C, 3, 3), (C, 3)) of ``part``
+    onto itself is its own inverse on the part (a mirror, a half-turn, the identity)
+    to :data:`SELF_INVERSE_TOLERANCE`. Then for every point x of the part
+    ``|G^-1 x - G x| = |x - G^2 x| <= |M^2 - I| |x| + |M t + t|`` is that small, so
+    the samples mapped back land where the samples mapped forward do: a two-way
+    error or score of the part onto itself is its one-way value (half the work)."""
+    square = np.einsum("cij,cjk->cik", matrices, matrices) - np.eye(3)
+    turn = np.sqrt(np.einsum("cij,cij->c", square, square))  # Frobenius >= spectral norm
+    shift = np.einsum("cij,cj->ci", matrices, translations) + translations
+    reach = float(np.linalg.norm(part.sphere_center)) + part.radius  # largest |x| on the part
+    drift = turn * reach + np.sqrt(np.einsum("ci,ci->c", shift, shift))
+    return drift <= SELF_INVERSE_TOLERANCE * part.radius
 
 
 # ---------------------------------------------------------------------------
