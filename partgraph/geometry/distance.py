@@ -352,6 +352,45 @@ def _small_ball(support: list[vec3.Vec], new: vec3.Vec) -> tuple[list[vec3.Vec],
     return best
 
 
+SMALL_SPHERE_POINTS = 32
+"""Point sets up to this size take :func:`_small_bounding_sphere` (plain floats): a box's
+8 corners cost ~40 us there against ~190 us in numpy calls, for the same floats."""
+
+
+def _small_bounding_sphere(
+    candidates: list[vec3.Vec], points: list[vec3.Vec]
+) -> tuple[vec3.Vec, float]:
+    """:func:`bounding_sphere` in plain floats: the same steps and the same float
+    operations in the same order as its numpy path (a sum of three squares adds left
+    to right, as numpy's row norms do; the mean adds rows in order, as numpy's column
+    sums do), so the same sphere to the last bit."""
+    scale = max(max(p[i] for p in candidates) - min(p[i] for p in candidates) for i in range(3))
+    scale = scale or 1.0
+    count = len(candidates)
+    mean = [candidates[0][i] for i in range(3)]
+    for p in candidates[1:]:
+        mean = [mean[0] + p[0], mean[1] + p[1], mean[2] + p[2]]
+    mean = (mean[0] / count, mean[1] / count, mean[2] / count)
+    first = _farthest(candidates, mean)[0]
+    support, center, radius = [first], first, 0.0
+    for _ in range(10 * count + 10):
+        far, distance = _farthest(candidates, center)
+        if distance <= radius + 1e-12 * scale:
+            break
+        support, center, radius = _small_ball(support, far)
+    return center, _farthest(points, center)[1]
+
+
+def _farthest(points: list[vec3.Vec], center: vec3.Vec) -> tuple[vec3.Vec, float]:
+    """The first point farthest from ``center`` and its distance."""
+    best, best_distance = points[0], -1.0
+    for p in points:
+        distance = vec3.norm(vec3.sub(p, center))
+        if distance > best_distance:
+            best, best_distance = p, distance
+    return tuple(best), best_distance
+
+
 def bounding_sphere(points: np.ndarray, hull_first: bool = True) -> tuple[np.ndarray, float]:
     """Exact minimal enclosing sphere of ``points`` (N, 3): centre (3,), radius.
 
@@ -371,6 +410,9 @@ def bounding_sphere(points: np.ndarray, hull_first: bool = True) -> tuple[np.nda
     if not np.all(np.isfinite(pts)):
         raise ValueError("bounding_sphere: points must be finite")
     candidates = hull_points(pts) if hull_first else pts
+    if len(pts) <= SMALL_SPHERE_POINTS:
+        center, radius = _small_bounding_sphere(candidates.tolist(), pts.tolist())
+        return np.array(center), radius
     scale = float(np.ptp(candidates, axis=0).max()) or 1.0
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.
