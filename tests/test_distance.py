@@ -275,6 +275,26 @@ def test_bounding_sphere_matches_brute_force_on_small_sets():
             assert np.linalg.norm(pts - center, axis=1).max() <= radius + 1e-12
 
 
+def test_small_sets_get_the_numpy_path_sphere_to_the_last_bit(monkeypatch):
+    """Sets of up to SMALL_SPHERE_POINTS points are searched in plain floats: the same
+    sphere, bit for bit, as the numpy search, so a part's radius (every threshold's
+    scale) does not depend on which path its vertex count takes."""
+    import partgraph.geometry.distance as distance
+
+    rng = np.random.default_rng(8)
+    sets = [rng.normal(size=(n, 3)) * 10 ** rng.uniform(-2, 1) for n in range(1, 33)]
+    sets += [np.repeat(rng.normal(size=(1, 3)), 5, axis=0)]  # coincident points
+    sets += [np.outer(np.linspace(0.0, 1.0, 9), [1.0, 2.0, -0.5])]  # collinear
+    sets += [np.array(list(itertools.product([0.0, 0.3], [0.0, 0.7], [0.0, 0.2])))]  # a box
+    small = [bounding_sphere(pts, hull_first) for pts in sets for hull_first in (False, True)]
+    monkeypatch.setattr(distance, "SMALL_SPHERE_POINTS", 0)
+    for (center, radius), (pts, hull_first) in zip(
+        small, [(pts, hull_first) for pts in sets for hull_first in (False, True)], strict=True
+    ):
+        numpy_center, numpy_radius = bounding_sphere(pts, hull_first)
+        assert radius == numpy_radius and center.tobytes() == numpy_center.tobytes()
+
+
 def test_bounding_sphere_known_shapes_and_degenerate_input():
     c, r = bounding_sphere(np.array([[1.0, 2.0, 3.0]]))
     assert r == 0.0 and np.allclose(c, [1, 2, 3])
