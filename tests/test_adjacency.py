@@ -8,6 +8,7 @@ import trimesh
 
 from partgraph.geometry.distance import bounding_sphere, faces_near_box
 from partgraph.hierarchy import PartMesh
+from partgraph.relations import adjacency
 from partgraph.relations.adjacency import (
     adjacency_distance,
     distance_below,
@@ -200,3 +201,19 @@ def test_a_near_pair_crops_to_the_nearest_vertices_distance():
     full = exact_distance(prepare_part(a.mesh), prepare_part(b.mesh))
     assert distance_below(a, b, threshold) == full == pytest.approx(0.3 * threshold)
     assert 0 < a._cropped_faces < near / 10
+
+
+def test_a_small_part_enters_every_exact_query_whole():
+    """A part of a few triangles (a box leg) takes its whole hierarchy, built once and
+    shared by all its pairs, not a crop for each; the distances are the full query's
+    (touching, near and beyond the threshold, next to small and large siblings)."""
+    leg = prepare_part(_leg(0.0))
+    assert len(leg.mesh.faces) <= adjacency.SMALL_PART_FACES
+    siblings = [SEAT, _box([0.05, 0.4, 0.05], [0.27, -0.225, 0.2]), _sphere(0.1, [0.2, -0.2, 0.33])]
+    siblings += [_box([0.05, 0.05, 0.05], [0.2, -0.5, 0.2 + k * 0.01]) for k in range(4)]
+    for mesh in siblings:
+        other = prepare_part(mesh)
+        threshold = pair_threshold(leg, other)
+        full = exact_distance(prepare_part(leg.mesh), prepare_part(other.mesh))
+        assert distance_below(leg, other, threshold) == (full if full < threshold else None)
+    assert leg._bvh is not None and leg._cropped_faces == 0

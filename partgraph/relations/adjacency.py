@@ -25,6 +25,9 @@ LARGE_CONTACT_FACES = 500
 """Near triangles (both parts together) from which a pair is first tested for crossing
 and its crop tightened by the nearest vertices (:func:`distance_below`)."""
 
+SMALL_PART_FACES = 64
+"""Parts with at most this many triangles enter exact distances whole (see :func:`_faces_near`)."""
+
 CROSSING_EDGES = 512
 """Most edges of one part shot through the other to prove a crossing: a proof is what
 saves the exact query, and crossing parts meet along many edges, so a strided few
@@ -76,8 +79,8 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     of vertices bounds the distance from above, and only triangles within that
     bound of the other's box can hold the closest points: usually a few dozen, not
     the thousands within the threshold."""
-    near_a = faces_near_box(a.mesh, b.box, threshold)
-    near_b = faces_near_box(b.mesh, a.box, threshold) if near_a.any() else near_a[:0]
+    near_a = _faces_near(a, b, threshold)
+    near_b = _faces_near(b, a, threshold) if near_a.any() else near_a[:0]
     if not near_b.any():
         return None
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
@@ -88,12 +91,19 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
         if bound == 0.0:  # a shared point: the surfaces touch
             return 0.0
         if bound < threshold:
-            near_a, near_b = (
-                faces_near_box(a.mesh, b.box, bound),
-                faces_near_box(b.mesh, a.box, bound),
-            )
+            near_a, near_b = _faces_near(a, b, bound), _faces_near(b, a, bound)
     distance = bvh_distance(a.bvh_of(near_a), b.bvh_of(near_b))[0]
     return distance if distance < threshold else None
+
+
+def _faces_near(part: PartGeometry, other: PartGeometry, margin: float) -> np.ndarray:
+    """(F,) bool: the part's triangles that may come within ``margin`` of the other's
+    box (:func:`~partgraph.geometry.distance.faces_near_box`); all of them for a part
+    of at most ``SMALL_PART_FACES``, whose whole hierarchy (built once, for all its
+    pairs) costs less than a crop for each pair."""
+    if len(part.mesh.faces) <= SMALL_PART_FACES:
+        return np.ones(len(part.mesh.faces), dtype=bool)
+    return faces_near_box(part.mesh, other.box, margin)
 
 
 def _vertex_gap(
