@@ -321,7 +321,7 @@ def _measured_error(
     pts_b = b.dense_samples if dense else b.samples[:points]
     forward = b.surface_distance_to(apply_transform(pts_a, matrix, translation))
     error = _upper(forward, quantile)
-    if error > stop_above or (a is b and _undo_themselves(a, matrix[None], translation[None])[0]):
+    if error > stop_above or (a is b and _undoes_itself(a, matrix, translation)):
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
     backward = a.surface_distance_to(apply_transform(pts_b, inv_m, inv_t))
@@ -391,6 +391,20 @@ SELF_INVERSE_TOLERANCE = 1e-9
 """How far (relative to the part's radius) a motion of a part onto itself may move the
 part's points when done twice and still count as its own inverse (:func:`_undo_themselves`):
 far below the float32 rounding of the exact closest points (~1e-7)."""
+
+
+def _undoes_itself(part: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bool:
+    """:func:`_undo_themselves` of one motion, in plain floats (it runs for every
+    error measured on a part onto itself)."""
+    m, t = matrix.tolist(), translation.tolist()
+    columns = [(m[0][c], m[1][c], m[2][c]) for c in range(3)]
+    square = [
+        [vec3.dot(row, col) - (r == c) for c, col in enumerate(columns)] for r, row in enumerate(m)
+    ]
+    turn = math.sqrt(sum(x * x for row in square for x in row))
+    shift = vec3.add(tuple(vec3.dot(row, t) for row in m), t)
+    reach = vec3.norm(tuple(part.sphere_center.tolist())) + part.radius
+    return turn * reach + vec3.norm(shift) <= SELF_INVERSE_TOLERANCE * part.radius
 
 
 def _undo_themselves(
