@@ -267,7 +267,7 @@ def fitting_error(
     are the reference's moved, so the two errors differ by at most twice the copies'
     mismatch (``PartGeometry.copy_mismatch``). ``reuse=False`` measures on a and b.
     A motion of a part onto itself that undoes itself (a mirror, a half-turn:
-    :func:`_undo_themselves`) is measured one way, both directions being one.
+    :func:`_undoes_itself`) is measured one way, both directions being one.
     """
     pulled = _pulled_back(a, b, matrix, translation) if reuse else None
     if pulled is None:
@@ -377,51 +377,39 @@ def _sample_scores(
     n = len(transforms)
     fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
     score = b.nearest_samples(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
-    back = ~_undo_themselves(a, mats, trans) if a is b else np.ones(n, dtype=bool)
-    if two_sided and back.any():
+    # A motion of a part onto itself that undoes itself scores the same both ways.
+    back = [k for k, (m, t) in enumerate(transforms) if a is not b or not _undoes_itself(a, m, t)]
+    if two_sided and back:
         inv_mats = np.transpose(mats[back], (0, 2, 1))
         inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans[back])
         bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
-        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(len(inv_mats), -1).mean(axis=1)
+        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(len(back), -1).mean(axis=1)
         score[back] = np.maximum(score[back], bwd)
     return score - np.sqrt(max(a.area, b.area) / len(a.samples))
 
 
 SELF_INVERSE_TOLERANCE = 1e-9
 """How far (relative to the part's radius) a motion of a part onto itself may move the
-part's points when done twice and still count as its own inverse (:func:`_undo_themselves`):
+part's points when done twice and still count as its own inverse (:func:`_undoes_itself`):
 far below the float32 rounding of the exact closest points (~1e-7)."""
 
 
 def _undoes_itself(part: PartGeometry, matrix: np.ndarray, translation: np.ndarray) -> bool:
-    """:func:`_undo_themselves` of one motion, in plain floats (it runs for every
-    error measured on a part onto itself)."""
+    """Whether the motion ``x -> M x + t`` of ``part`` onto itself is its own inverse on
+    the part (a mirror, a half-turn, the identity) to :data:`SELF_INVERSE_TOLERANCE`.
+    Then for every point x of the part ``|G^-1 x - G x| = |x - G^2 x| <= |M^2 - I| |x|
+    + |M t + t|`` is that small, so the samples mapped back land where the samples
+    mapped forward do: a two-way error or score of the part onto itself is its
+    one-way value (half the work). (Plain floats: it runs for every such error.)"""
     m, t = matrix.tolist(), translation.tolist()
     columns = [(m[0][c], m[1][c], m[2][c]) for c in range(3)]
     square = [
         [vec3.dot(row, col) - (r == c) for c, col in enumerate(columns)] for r, row in enumerate(m)
     ]
-    turn = math.sqrt(sum(x * x for row in square for x in row))
+    turn = math.sqrt(sum(x * x for row in square for x in row))  # Frobenius >= spectral norm
     shift = vec3.add(tuple(vec3.dot(row, t) for row in m), t)
-    reach = vec3.norm(tuple(part.sphere_center.tolist())) + part.radius
+    reach = vec3.norm(tuple(part.sphere_center.tolist())) + part.radius  # largest |x| on it
     return turn * reach + vec3.norm(shift) <= SELF_INVERSE_TOLERANCE * part.radius
-
-
-def _undo_themselves(
-    part: PartGeometry, matrices: np.ndarray, translations: np.ndarray
-) -> np.ndarray:
-    """(C,) bool: whether each motion ``x -> M x + t`` ((C, 3, 3), (C, 3)) of ``part``
-    onto itself is its own inverse on the part (a mirror, a half-turn, the identity)
-    to :data:`SELF_INVERSE_TOLERANCE`. Then for every point x of the part
-    ``|G^-1 x - G x| = |x - G^2 x| <= |M^2 - I| |x| + |M t + t|`` is that small, so
-    the samples mapped back land where the samples mapped forward do: a two-way
-    error or score of the part onto itself is its one-way value (half the work)."""
-    square = np.einsum("cij,cjk->cik", matrices, matrices) - np.eye(3)
-    turn = np.sqrt(np.einsum("cij,cij->c", square, square))  # Frobenius >= spectral norm
-    shift = np.einsum("cij,cj->ci", matrices, translations) + translations
-    reach = float(np.linalg.norm(part.sphere_center)) + part.radius  # largest |x| on the part
-    drift = turn * reach + np.sqrt(np.einsum("ci,ci->c", shift, shift))
-    return drift <= SELF_INVERSE_TOLERANCE * part.radius
 
 
 # ---------------------------------------------------------------------------
@@ -736,29 +724,34 @@ def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndar
     """Half-turns taking a's centroid onto b's: about axes through the centroids'
     midpoint, perpendicular to their offset, along a's frame axes (made
     perpendicular to the offset). Two copies side by side (legs, slats) are
-    related by one of these whenever the part has a two-fold symmetry itself."""
-    offset = b.centroid - a.centroid
-    length = np.linalg.norm(offset)
+    related by one of these whenever the part has a two-fold symmetry itself.
+    (Plain floats: at most six axes, for every same-label pair.)"""
+    ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
+    offset = vec3.sub(cb, ca)
+    length = vec3.norm(offset)
     if length <= 1e-9 * max(a.radius, b.radius):
         return []
-    along = offset / length
-    mid = (a.centroid + b.centroid) / 2.0
-    axes = np.concatenate([frame.T for frame, _ in a.frames])  # (6, 3)
-    axes = axes - np.outer(axes @ along, along)
-    norm = np.linalg.norm(axes, axis=1)
-    axes = axes[norm > 0.1] / norm[norm > 0.1, None]
-    # u and -u give the same half-turn, and both frames often share axes: one each.
-    axes *= np.where(axes[np.arange(len(axes)), np.abs(axes).argmax(axis=1)] < 0, -1.0, 1.0)[
-        :, None
-    ]
+    along = tuple(x / length for x in offset)
+    mid = tuple((x + y) / 2.0 for x, y in zip(ca, cb, strict=True))
     seen: set[tuple[float, ...]] = set()
     out = []
-    for u, key in zip(axes, map(tuple, np.round(axes, 6).tolist()), strict=True):
-        if key in seen:
-            continue
-        seen.add(key)
-        matrix = 2.0 * np.outer(u, u) - np.eye(3)
-        out.append((matrix, mid - matrix @ mid))
+    for frame, _ in a.frames:
+        for column in frame.T.tolist():
+            u = vec3.sub(column, vec3.scale(along, vec3.dot(column, along)))
+            norm = vec3.norm(u)
+            if norm <= 0.1:
+                continue
+            # u and -u give the same half-turn, and both frames often share axes: one each.
+            u = tuple(x / norm for x in u)
+            if u[vec3.largest_component(u)] < 0:
+                u = vec3.scale(u, -1.0)
+            key = tuple(round(x, 6) for x in u)
+            if key in seen:
+                continue
+            seen.add(key)
+            matrix = [[2.0 * (u[i] * u[j]) - (i == j) for j in range(3)] for i in range(3)]
+            shift = vec3.sub(mid, tuple(vec3.dot(row, mid) for row in matrix))
+            out.append((np.array(matrix), np.array(shift)))
     return out
 
 
