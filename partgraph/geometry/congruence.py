@@ -50,6 +50,11 @@ _SIGNED, _ = signed_permutations()
 # The identity first: translated copies are the most common and cost one comparison.
 _ORDER = np.argsort([0 if np.array_equal(m, np.eye(3)) else 1 for m in _SIGNED], kind="stable")
 _SIGNED = _SIGNED[_ORDER]
+# Each one's entries (row, column, sign), as plain ints: the column test below runs them all.
+_SIGNED_ENTRIES = [
+    tuple((int(i), int(j), int(m[i, j])) for i, j in zip(*np.nonzero(m), strict=True))
+    for m in _SIGNED
+]
 _AXIS_SIGNS = np.array([np.diag([x, y, z]) for x in (1, -1) for y in (1, -1) for z in (1, -1)])
 
 
@@ -167,12 +172,12 @@ def _matches(
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
     same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
     flipped = np.abs(query.columns[:, :, None] + entry.columns[::-1, None, :]).max(axis=0)
-    can = {1.0: same, -1.0: flipped <= limit}
+    can = {1: same.tolist(), -1: (flipped <= limit).tolist()}
     # _SIGNED[0] is the identity, already yielded for vertices in the same order.
-    for matrix in _SIGNED[1:] if matched else _SIGNED:
-        rows, cols = np.nonzero(matrix)
-        if not all(can[matrix[i, j]][i, j] for i, j in zip(rows, cols, strict=True)):
+    for k in range(1 if matched else 0, len(_SIGNED)):
+        if not all(can[sign][i][j] for i, j, sign in _SIGNED_ENTRIES[k]):
             continue
+        matrix = _SIGNED[k]
         found = _correspondence(entry.centred @ matrix.T, query, limit)
         if found is not None:
             matched = True
