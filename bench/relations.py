@@ -4,8 +4,8 @@ Usage:  .venv/bin/python bench/relations.py [--fixtures fixtures/partnet/data_v0
                                             [--repeat 3] [--limit N]
 
 Both detectors run in this process on every fixture shape, interleaved shape by
-shape so they see the same machine load; each shape's time is the best of
-``--repeat`` runs. Boxes are fitted once beforehand, as the dataset pipeline has
+shape and run by run so they see the same machine load; each shape's time is the
+best of ``--repeat`` runs. Boxes are fitted once beforehand, as the dataset pipeline has
 them (partgraph reuses them; a second partgraph column fits them itself).
 
 The baseline re-implements the released approach (StructureNet's
@@ -253,11 +253,19 @@ def main() -> None:
             ("released (re-impl.)", shape, lambda s=shape: released_annotate(s), True),
             ("partgraph all-pairs", shape, lambda s=shape: annotate_relations(s, all_pairs), False),
         )
-        for name, target, fn, same_label in runs:
-            times[name].append(_timed(fn, args.repeat))
-            scored = score_shape(target, truth, same_label_only=same_label)
-            for kind, c in scored.items():
-                counts[name][kind].add(c)
+        # The methods' runs alternate, so that each method's best run saw the same
+        # machine load as the others' (this machine's speed drifts within seconds).
+        best = {name: (np.inf, np.inf) for name, *_ in runs}
+        for round_ in range(args.repeat):
+            for name, target, fn, same_label in runs:
+                wall, cpu = _timed(fn, 1)
+                best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+                if round_ == args.repeat - 1:  # score what this method found (runs share shapes)
+                    scored = score_shape(target, truth, same_label_only=same_label)
+                    for kind, c in scored.items():
+                        counts[name][kind].add(c)
+        for name in best:
+            times[name].append(best[name])
 
     print(
         f"relation detection, {len(folders)} fixture shapes ({n_parents} parents,"
