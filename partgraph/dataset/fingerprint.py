@@ -43,7 +43,7 @@ only some of the motions that match their vertices carry their triangles too (a 
 box; errors between such copies are then measured on the original's samples, so sampled
 errors move, and a pair may take another equivalent half-turn axis); 8: a part's motion
 onto itself that is its own inverse (a mirror, a half-turn) measured one way only (errors
-and scores move at the rounding of the closest points, ~1e-15 on the fixtures)."""
+and scores move at rounding level: dists by < 3e-15, params by < 1e-16 on the fixtures)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

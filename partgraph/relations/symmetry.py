@@ -404,7 +404,8 @@ def _undoes_itself(part: PartGeometry, matrix: np.ndarray, translation: np.ndarr
     m, t = matrix.tolist(), translation.tolist()
     columns = [(m[0][c], m[1][c], m[2][c]) for c in range(3)]
     square = [
-        [vec3.dot(row, col) - (r == c) for c, col in enumerate(columns)] for r, row in enumerate(m)
+        [vec3.dot(row, col) - (1.0 if r == c else 0.0) for c, col in enumerate(columns)]
+        for r, row in enumerate(m)
     ]
     turn = math.sqrt(sum(x * x for row in square for x in row))  # Frobenius >= spectral norm
     shift = vec3.add(tuple(vec3.dot(row, t) for row in m), t)
@@ -749,7 +750,9 @@ def half_turn_candidates(a: PartGeometry, b: PartGeometry) -> list[tuple[np.ndar
             if key in seen:
                 continue
             seen.add(key)
-            matrix = [[2.0 * (u[i] * u[j]) - (i == j) for j in range(3)] for i in range(3)]
+            matrix = [
+                [2.0 * (u[i] * u[j]) - (1.0 if i == j else 0.0) for j in range(3)] for i in range(3)
+            ]
             shift = vec3.sub(mid, tuple(vec3.dot(row, mid) for row in matrix))
             out.append((np.array(matrix), np.array(shift)))
     return out
