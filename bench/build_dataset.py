@@ -169,14 +169,19 @@ def main() -> None:
 
 def cli_build_wall(checkout: Path, root: Path, out: Path, workers: int) -> float:
     """Wall seconds of ``partgraph build-dataset`` run from ``checkout``'s code in a
-    fresh process; raises when the build fails."""
+    fresh process; raises, with the end of the build's stderr, when it fails."""
     shutil.rmtree(out, ignore_errors=True)
     command = [sys.executable, "-c", "from cli.main import cli; cli()", "build-dataset"]
     command += [str(root), "--out", str(out), "--workers", str(workers)]
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     start = time.perf_counter()
-    subprocess.run(command, cwd=checkout, env=env, check=True, capture_output=True)
-    return time.perf_counter() - start
+    done = subprocess.run(command, cwd=checkout, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(
+            f"build-dataset from {checkout} exited {done.returncode}:\n{done.stderr[-2000:]}"
+        )
+    return wall
 
 
 def baseline_walls(

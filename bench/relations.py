@@ -5,8 +5,8 @@ Usage:  .venv/bin/python bench/relations.py [--fixtures fixtures/partnet/data_v0
 
 Both detectors run in this process on every fixture shape, interleaved shape by
 shape and run by run so they see the same machine load; each shape's time is the
-best of ``--repeat`` runs. Boxes are fitted once beforehand, as the dataset pipeline has
-them (partgraph reuses them; a second partgraph column fits them itself).
+best of ``--repeat`` runs. Boxes are fitted once beforehand, as the dataset pipeline
+has them (partgraph reuses them; a second partgraph column fits them itself).
 
 The baseline re-implements the released approach (StructureNet's
 ``partnet_edges`` scripts, written anew here): one 1000-point sample per part;

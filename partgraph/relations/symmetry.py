@@ -377,14 +377,17 @@ def _sample_scores(
     n = len(transforms)
     fwd_pts = np.einsum("cij,kj->cki", mats, a.samples[:count]) + trans[:, None]
     score = b.nearest_samples(fwd_pts.reshape(-1, 3))[0].reshape(n, -1).mean(axis=1)
-    # A motion of a part onto itself that undoes itself scores the same both ways.
-    back = [k for k, (m, t) in enumerate(transforms) if a is not b or not _undoes_itself(a, m, t)]
-    if two_sided and back:
-        inv_mats = np.transpose(mats[back], (0, 2, 1))
-        inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans[back])
-        bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
-        bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(len(back), -1).mean(axis=1)
-        score[back] = np.maximum(score[back], bwd)
+    if two_sided:
+        # A motion of a part onto itself that undoes itself scores the same both ways.
+        back = [
+            k for k, (m, t) in enumerate(transforms) if a is not b or not _undoes_itself(a, m, t)
+        ]
+        if back:
+            inv_mats = np.transpose(mats[back], (0, 2, 1))
+            inv_trans = -np.einsum("cij,cj->ci", inv_mats, trans[back])
+            bwd_pts = np.einsum("cij,kj->cki", inv_mats, b.samples[:count]) + inv_trans[:, None]
+            bwd = a.nearest_samples(bwd_pts.reshape(-1, 3))[0].reshape(len(back), -1).mean(axis=1)
+            score[back] = np.maximum(score[back], bwd)
     return score - np.sqrt(max(a.area, b.area) / len(a.samples))
 
 
