@@ -15,8 +15,12 @@ from partgraph.relations.adjacency import (
     exact_distance,
     sphere_gap,
 )
-from partgraph.relations.detect import RelationConfig, detect_sibling_relations
-from partgraph.relations.features import pair_threshold, prepare_part
+from partgraph.relations.detect import (
+    RelationConfig,
+    detect_from_geometry,
+    detect_sibling_relations,
+)
+from partgraph.relations.features import pair_threshold, prepare_part, prepare_siblings
 
 
 def _box(size, centre) -> PartMesh:
@@ -217,3 +221,56 @@ def test_a_small_part_enters_every_exact_query_whole():
         full = exact_distance(prepare_part(leg.mesh), prepare_part(other.mesh))
         assert distance_below(leg, other, threshold) == (full if full < threshold else None)
     assert leg._bvh is not None and leg._cropped_faces == 0
+
+
+def _slat_row(count: int, gap_fraction: float) -> list[PartMesh]:
+    """``count`` copies of a slat in a row, each about ``gap_fraction`` x the pair
+    threshold from the next (a spacing and coordinates of 6 decimals, as in OBJ files)."""
+    slat = _box([0.05, 0.4, 0.05], [0.0, 0.0, 0.0])
+    radius = bounding_sphere(slat.vertices)[1]
+    step = round(0.05 + gap_fraction * 0.05 * radius, 6)
+    return [
+        PartMesh(np.round(slat.vertices + [k * step, 0.0, 0.0], 6), slat.faces)
+        for k in range(count)
+    ]
+
+
+def test_pairs_in_the_same_relative_position_share_one_distance(monkeypatch):
+    """Six evenly spaced copies: five neighbour pairs in one relative position, so one
+    exact query; every neighbour pair is adjacent at the spacing's gap (to the 1e-6
+    rounding of the copies), and the decisions are those of each pair alone."""
+    row = _slat_row(6, 0.5)
+    calls = []
+    measure = adjacency.distance_below
+    monkeypatch.setattr(
+        adjacency, "distance_below", lambda *args: calls.append(1) or measure(*args)
+    )
+    config = RelationConfig(types=("ADJ",))
+    edges = detect_sibling_relations(row, ["slat"] * 6, config)
+    assert len(calls) == 1
+    assert [(e.part_a, e.part_b) for e in edges] == [(k, k + 1) for k in range(5)]
+    (alone,) = detect_sibling_relations(row[:2], ["slat"] * 2, config)
+    for e in edges:
+        assert e.dist == pytest.approx(alone.dist, abs=2e-6)
+
+
+def test_a_shared_distance_that_its_margin_could_carry_across_the_threshold_is_measured(
+    monkeypatch,
+):
+    """When the copies' mismatch could move a shared distance across the threshold, each
+    pair is measured on itself, and gets its own exact distance."""
+    row = _slat_row(4, 0.5)
+    parts = prepare_siblings(row, ["slat"] * 4)
+    for part in parts[1:]:
+        part.copy_mismatch = 0.6 * pair_threshold(parts[0], part)  # margin > |0.5 t - t|
+    calls = []
+    measure = adjacency.distance_below
+    monkeypatch.setattr(
+        adjacency, "distance_below", lambda *args: calls.append(1) or measure(*args)
+    )
+    edges = detect_from_geometry(parts, ["slat"] * 4, RelationConfig(types=("ADJ",)))
+    assert len(calls) == 3
+    assert [(e.part_a, e.part_b) for e in edges] == [(0, 1), (1, 2), (2, 3)]
+    for e in edges:
+        own = exact_distance(prepare_part(row[e.part_a]), prepare_part(row[e.part_b]))
+        assert e.dist == own

@@ -25,7 +25,7 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 8
+BUILD_FORMAT = 9
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
 share their original's box frame, rotations tried first as half-turns; 4: the faster
 box search (a few boxes of large hulls turn to another frame of equal or smaller
@@ -43,7 +43,10 @@ only some of the motions that match their vertices carry their triangles too (a 
 box; errors between such copies are then measured on the original's samples, so sampled
 errors move, and a pair may take another equivalent half-turn axis); 8: a part's motion
 onto itself that is its own inverse (a mirror, a half-turn) measured one way only (errors
-and scores move at rounding level: dists by < 3e-15, params by < 1e-16 on the fixtures)."""
+and scores move at rounding level: dists by < 3e-15, params by < 1e-16 on the fixtures);
+9: adjacency shared between pairs in the same relative position (their ADJ dist is the
+first pair's: it moves by the copies' mismatch, 1e-6 on OBJ-rounded copies; the edge
+sets are the same)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.distance import box_gap, box_gaps, bvh_distance, faces_near_box
-from partgraph.relations.features import PartGeometry
+from partgraph.relations.features import PartGeometry, RelativePosition
 
 LARGE_CONTACT_FACES = 500
 """Near triangles (both parts together) from which a pair is first tested for crossing
@@ -143,12 +143,60 @@ def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
 
 
 def adjacency_distance(
-    a: PartGeometry, b: PartGeometry, threshold: float, gap: float | None = None
+    a: PartGeometry,
+    b: PartGeometry,
+    threshold: float,
+    gap: float | None = None,
+    position: RelativePosition | None = None,
 ) -> float | None:
     """The exact distance when it is below ``threshold``, else None (not adjacent).
-    ``gap``: the pair's :func:`sibling_gaps` entry when the caller has it."""
+    ``gap``: the pair's :func:`sibling_gaps` entry when the caller has it;
+    ``position``: the pair's :func:`~partgraph.relations.features.relative_position`,
+    to share the answer with pairs in the same position (:func:`shared_distance_below`)."""
     if gap is None:
         gap = max(sphere_gap(a, b), box_gap(a.box, b.box))
     if gap >= threshold:
         return None
+    if position is None:
+        return distance_below(a, b, threshold)
+    return shared_distance_below(a, b, threshold, position)
+
+
+SHARED_REACH = 1e-3
+"""How far past the threshold (relative to it) the first pair in a relative position is
+measured (:func:`shared_distance_below`): far more than copies' mismatch, so a "not
+adjacent" holds for the later pairs too."""
+
+
+def shared_distance_below(
+    a: PartGeometry, b: PartGeometry, threshold: float, position: RelativePosition
+) -> float | None:
+    """:func:`distance_below`, shared between pairs in the same relative position (as
+    symmetry fits are, :func:`~partgraph.relations.symmetry.fit_copies`): with
+    a = C_a(r_a), b = C_b(r_b) and equal ``C_a^-1 C_b``, two pairs differ by one
+    motion of both parts, so their distances are one, up to what the copies'
+    mismatch and the positions' difference move the surfaces (a distance moves by
+    at most as much). Rows of slats and grids of legs measure each spacing once.
+
+    The first pair is measured to (1 + ``SHARED_REACH``) x the threshold, where its
+    distance is exact; a later pair takes that answer (and distance) when its margin
+    cannot carry it across the threshold, and is measured on its own otherwise."""
+    reference = a.copy[0]
+    key = ("adjacency", *position.key, round(threshold / reference.radius, 9))
+    reach = threshold * (1.0 + SHARED_REACH)
+    known = reference.motion_memo.get(key)
+    if known is None:
+        distance = distance_below(a, b, reach)
+        reference.motion_memo[key] = (distance, a.copy_mismatch + b.copy_mismatch, position)
+        return distance if distance is not None and distance < threshold else None
+    distance, measured, shared = known
+    # The stored pair lies `measured` from r_a, r_b in its position, this one its own
+    # mismatch from them in a position `distance_to` away; 1e-12: the distance's rounding.
+    margin = a.copy_mismatch + b.copy_mismatch + measured + position.distance_to(shared)
+    margin += 1e-12 * reach
+    if distance is None:  # at least `reach` apart
+        if reach - margin >= threshold:
+            return None
+    elif abs(distance - threshold) > margin:
+        return distance if distance < threshold else None
     return distance_below(a, b, threshold)

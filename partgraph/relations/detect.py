@@ -38,13 +38,9 @@ from partgraph.relations.features import (
     join_copies,
     pair_threshold,
     prepare_siblings,
-)
-from partgraph.relations.symmetry import (
-    FitSettings,
-    fit_copies,
     relative_position,
-    transform_from_params,
 )
+from partgraph.relations.symmetry import FitSettings, fit_copies, transform_from_params
 
 
 class RelationError(PartgraphError, ValueError):
@@ -115,8 +111,12 @@ def pair_relations(
     ``gap``: a lower bound of their surface distance (:func:`sibling_gaps`), if known;
     ``axes``: rotation axes found between other siblings (:func:`fit_symmetry`)."""
     found = []
+    position = None  # the pair's relative position, found when first needed
     if "ADJ" in config.types:
-        distance = adjacency_distance(a, b, pair_threshold(a, b, config.adj_ratio), gap)
+        threshold = pair_threshold(a, b, config.adj_ratio)
+        if gap is None or gap < threshold:
+            position = relative_position(a, b)
+        distance = adjacency_distance(a, b, threshold, gap, position)
         if distance is not None:
             found.append(("ADJ", (), distance))
     if not test_symmetry:
@@ -124,7 +124,7 @@ def pair_relations(
     threshold = pair_threshold(a, b, config.sym_ratio)
     if not could_be_symmetric(a, b, threshold):
         return found
-    position = relative_position(a, b)
+    position = position or relative_position(a, b)
     for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):  # cheapest search first
         if kind not in config.types:
             continue

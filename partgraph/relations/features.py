@@ -13,7 +13,9 @@ tessellation, except the samples, which are drawn with a fixed seed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -288,6 +290,52 @@ class PartGeometry:
         return mesh_bvh(
             remove_unreferenced_vertices(PartMesh(self.mesh.vertices, self.mesh.faces[faces]))
         )
+
+
+def motion_key(
+    reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray, step: float = 1e-9
+) -> bytes:
+    """A motion of the reference onto itself, rounded (to ``step``; translations relative
+    to its radius), as a dictionary key."""
+    values = np.concatenate([matrix.ravel(), translation / reference.radius])
+    return (np.rint(values / step) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
+
+
+POSITION_STEP = 1e-5
+"""Rounding of relative positions (relative to the reference radius) that share a fit:
+coarser than the rounding of OBJ coordinates, so a row of copies spaced evenly in the
+file shares its fits; the actual difference enters the shared error's margin."""
+
+
+@dataclass(frozen=True)
+class RelativePosition:
+    """Where b sits relative to a, for a = C_a(r_a) and b = C_b(r_b) copies of references
+    r_a and r_b (:attr:`~partgraph.relations.features.PartGeometry.copy`; one part or
+    two): ``C_a^-1 C_b`` as ``motion``, its matrix's 9 entries (row by row) then its
+    3 translation components, and ``key``, b's reference with that motion rounded to
+    :data:`POSITION_STEP`. (Plain floats: every sibling pair has one.)"""
+
+    key: tuple[PartGeometry, bytes]
+    motion: tuple[float, ...]
+
+    def distance_to(self, other: RelativePosition) -> float:
+        """How far (shape units) b's reference moves between the two positions: a bound
+        from its bounding sphere, which holds every one of its vertices."""
+        reference = self.key[0]
+        reach = math.hypot(*reference.sphere_center.tolist()) + reference.radius
+        turn = math.dist(self.motion[:9], other.motion[:9])  # Frobenius >= spectral
+        return turn * reach + math.dist(self.motion[9:], other.motion[9:])
+
+
+def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
+    """The pair's :class:`RelativePosition`. Pairs with equal keys and the same r_a are in
+    the same relative position, to the rounding of the part files."""
+    reference_a, p_a, t_a = a.copy
+    reference_b, p_b, t_b = b.copy
+    matrix, translation = p_a.T @ p_b, p_a.T @ (t_b - t_a)
+    key = motion_key(reference_a, matrix, translation, POSITION_STEP)
+    motion = tuple(matrix.ravel().tolist()) + tuple(translation.tolist())
+    return RelativePosition((reference_b, key), motion)
 
 
 def prepare_siblings(

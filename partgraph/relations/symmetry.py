@@ -57,7 +57,12 @@ from partgraph.geometry.rotation import (
     signed_permutations,
 )
 from partgraph.geometry.sampling import sample_surface
-from partgraph.relations.features import PartGeometry
+from partgraph.relations.features import (
+    PartGeometry,
+    RelativePosition,
+    motion_key,
+    relative_position,
+)
 
 SYMMETRY_TYPES: tuple[str, ...] = ("REF_SYM", "ROT_SYM", "TRANS_SYM")
 
@@ -273,7 +278,7 @@ def fitting_error(
     if pulled is None:
         return _measured_error(a, b, matrix, translation, points, quantile, stop_above, dense)
     reference, g_matrix, g_translation = pulled
-    key = ("error", _motion_key(reference, g_matrix, g_translation), points, quantile, dense)
+    key = ("error", motion_key(reference, g_matrix, g_translation), points, quantile, dense)
     known = reference.motion_memo.get(key)
     # A stored error is the full two-way value, or a one-way value above its stop.
     if known is not None and (known[1] or known[0] > stop_above):
@@ -295,15 +300,6 @@ def _pulled_back(
     _, p_b, t_b = b.copy
     # x -> P_b^T (M (P_a x + t_a) + t - t_b)
     return reference, p_b.T @ matrix @ p_a, p_b.T @ (matrix @ t_a + translation - t_b)
-
-
-def _motion_key(
-    reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray, step: float = 1e-9
-) -> bytes:
-    """A motion of the reference onto itself, rounded (to ``step``; translations relative
-    to its radius), as a dictionary key."""
-    values = np.concatenate([matrix.ravel(), translation / reference.radius])
-    return (np.rint(values / step) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
 
 
 def _measured_error(
@@ -352,7 +348,7 @@ def quick_scores(
     # Copies: each motion pulled back onto the reference, scored once (as for errors).
     reference = a.copy[0]
     pulled = [_pulled_back(a, b, m, t)[1:] for m, t in transforms]
-    keys = [("score", _motion_key(reference, *g), count, two_sided) for g in pulled]
+    keys = [("score", motion_key(reference, *g), count, two_sided) for g in pulled]
     memo = reference.motion_memo
     missing = [i for i, key in enumerate(keys) if key not in memo]
     if missing:
@@ -557,43 +553,6 @@ def _candidates_for(
     scores = quick_scores(a, b, pool, settings.score_points)
     for i in sorted(range(len(pool)), key=lambda i: (scores[i], i))[:count]:
         yield pool[i][0], pool[i][1], float(scores[i])
-
-
-POSITION_STEP = 1e-5
-"""Rounding of relative positions (relative to the reference radius) that share a fit:
-coarser than the rounding of OBJ coordinates, so a row of copies spaced evenly in the
-file shares its fits; the actual difference enters the shared error's margin."""
-
-
-@dataclass(frozen=True)
-class RelativePosition:
-    """Where b sits relative to a, for a = C_a(r_a) and b = C_b(r_b) copies of references
-    r_a and r_b (:attr:`~partgraph.relations.features.PartGeometry.copy`; one part or
-    two): ``C_a^-1 C_b`` as ``motion``, its matrix's 9 entries (row by row) then its
-    3 translation components, and ``key``, b's reference with that motion rounded to
-    :data:`POSITION_STEP`. (Plain floats: every sibling pair has one.)"""
-
-    key: tuple[PartGeometry, bytes]
-    motion: tuple[float, ...]
-
-    def distance_to(self, other: RelativePosition) -> float:
-        """How far (shape units) b's reference moves between the two positions: a bound
-        from its bounding sphere, which holds every one of its vertices."""
-        reference = self.key[0]
-        reach = math.hypot(*reference.sphere_center.tolist()) + reference.radius
-        turn = math.dist(self.motion[:9], other.motion[:9])  # Frobenius >= spectral
-        return turn * reach + math.dist(self.motion[9:], other.motion[9:])
-
-
-def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
-    """The pair's :class:`RelativePosition`. Pairs with equal keys and the same r_a are in
-    the same relative position, to the rounding of the part files."""
-    reference_a, p_a, t_a = a.copy
-    reference_b, p_b, t_b = b.copy
-    matrix, translation = p_a.T @ p_b, p_a.T @ (t_b - t_a)
-    key = _motion_key(reference_a, matrix, translation, POSITION_STEP)
-    motion = tuple(matrix.ravel().tolist()) + tuple(translation.tolist())
-    return RelativePosition((reference_b, key), motion)
 
 
 def fit_copies(
