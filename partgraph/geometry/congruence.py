@@ -233,9 +233,11 @@ def _correspondence(
     gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
     if gap.max() > limit:
         return None
-    # Both ways, so near-duplicate vertices cannot hide an unmatched one.
-    if cKDTree(moved).query(query.centred, distance_upper_bound=2 * limit)[0].max() > limit:
-        return None
+    # Every query row hit once: one to one, so no row is left unmatched. Otherwise
+    # (near-duplicate vertices) both ways, so a duplicate cannot hide an unmatched one.
+    if np.bincount(index, minlength=len(query.centred)).max() > 1:
+        if cKDTree(moved).query(query.centred, distance_upper_bound=2 * limit)[0].max() > limit:
+            return None
     return index, float(gap.max())
 
 
