@@ -150,13 +150,16 @@ def test_cropped_query_builds_a_small_hierarchy_for_a_small_contact():
 
 def test_crossing_parts_are_settled_without_any_hierarchy():
     """Two finely tessellated parts that cross: an edge provably passes through the
-    other surface, so the distance is 0 with no FCL hierarchy built at all."""
+    other surface, so the distance is 0 with no FCL hierarchy built at all, and the
+    ray casts only see the other part's triangles near the edges' box (a crop scene,
+    not the whole part's)."""
     a = prepare_part(_sphere(0.5, [0.0, 0.0, 0.0], subdivisions=4))
     b = prepare_part(_sphere(0.3, [0.6, 0.0, 0.0], subdivisions=4))
     assert distance_below(a, b, pair_threshold(a, b)) == 0.0
     assert exact_distance(prepare_part(a.mesh), prepare_part(b.mesh)) == 0.0
     assert a._bvh is None and b._bvh is None
     assert a._cropped_faces == 0 and b._cropped_faces == 0
+    assert b._scene is None and 0 < b._cropped_scene_faces < len(b.mesh.faces) / 2
 
 
 def test_nested_parts_are_not_taken_for_crossing():

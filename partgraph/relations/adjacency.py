@@ -85,7 +85,7 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
         return None
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
     if near_a.sum() + near_b.sum() >= LARGE_CONTACT_FACES:
-        if _edges_cross(a, near_a, b) or _edges_cross(b, near_b, a):
+        if _edges_cross(a, near_a, b, near_b) or _edges_cross(b, near_b, a, near_a):
             return 0.0
         bound = _vertex_gap(a, near_a, b, near_b, threshold)
         if bound == 0.0:  # a shared point: the surfaces touch
@@ -127,8 +127,10 @@ def _corners_of(part: PartGeometry, faces: np.ndarray) -> np.ndarray:
     return part.mesh.vertices.take(np.flatnonzero(used), axis=0)
 
 
-def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
-    """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface.
+def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry, faces_b: np.ndarray) -> bool:
+    """Whether an edge of a's triangles ``faces`` ((F,) bool) provably crosses b's surface,
+    of which only the triangles ``faces_b`` can be reached (those near a's box, which
+    holds every edge of a).
     Each edge is taken from the triangle that runs it from its lower vertex index to
     its higher: once on a consistently wound closed mesh, with no sort. At most
     ``CROSSING_EDGES`` of them, evenly strided, are tried: parts that cross do so
@@ -139,7 +141,9 @@ def _edges_cross(a: PartGeometry, faces: np.ndarray, b: PartGeometry) -> bool:
     edges = edges[edges[:, 0] < edges[:, 1]]
     edges = edges[:: max(1, -(-len(edges) // CROSSING_EDGES))]
     vertices = a.mesh.vertices
-    return b.crossed_by(vertices.take(edges[:, 0], axis=0), vertices.take(edges[:, 1], axis=0))
+    return b.crossed_by(
+        vertices.take(edges[:, 0], axis=0), vertices.take(edges[:, 1], axis=0), faces_b
+    )
 
 
 def adjacency_distance(

@@ -97,6 +97,7 @@ class PartGeometry:
         self._scene = None
         self._bvh = None
         self._cropped_faces = 0  # triangles put into crop hierarchies so far
+        self._cropped_scene_faces = 0  # and into crop raycasting scenes
         self._origin = mesh.vertices.mean(axis=0)
         self._given_hull = hull
         self.motion_memo: dict = {}
@@ -223,17 +224,34 @@ class PartGeometry:
 
     def _raycasting_scene(self):
         if self._scene is None:
-            import open3d as o3d  # heavy; only needed once a part gets an exact query
-
-            # Centre the float32 scene on the part so precision does not depend on
-            # where the shape sits in space.
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(
-                o3d.core.Tensor((self.mesh.vertices - self._origin).astype(np.float32)),
-                o3d.core.Tensor(self.mesh.faces.astype(np.uint32)),
-            )
-            self._scene = scene
+            self._scene = self._scene_of(self.mesh.faces)
         return self._scene
+
+    def _scene_of(self, faces: np.ndarray):
+        """An Open3D raycasting scene of the triangles ``faces`` (K, 3) of this part."""
+        import open3d as o3d  # heavy; only needed once a part gets an exact query
+
+        # Centre the float32 scene on the part so precision does not depend on where
+        # the shape sits in space (a crop's triangles get the same float32 corners).
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor((self.mesh.vertices - self._origin).astype(np.float32)),
+            o3d.core.Tensor(faces.astype(np.uint32)),
+        )
+        return scene
+
+    def _crossing_scene(self, near: np.ndarray | None) -> tuple[object, np.ndarray | None]:
+        """(scene, rows): a raycasting scene for segments that can cross only the
+        triangles ``near`` ((F,) bool), and the part's triangle index of each of its
+        triangles (None: all of them, in order). As for :meth:`bvh_of`, a crop until
+        the crops would add up to more triangles than the part has, then the whole
+        part's scene, built once."""
+        count = len(self.mesh.faces) if near is None else int(near.sum())
+        if self._scene is not None or self._cropped_scene_faces + count >= len(self.mesh.faces):
+            return self._raycasting_scene(), None
+        self._cropped_scene_faces += count
+        rows = np.flatnonzero(near)
+        return self._scene_of(self.mesh.faces.take(rows, axis=0)), rows
 
     def surface_distance_to(self, points: np.ndarray) -> np.ndarray:
         """(M,) distance of points (M, 3) to this part's surface (closest points found
@@ -255,16 +273,21 @@ class PartGeometry:
             self._bvh = mesh_bvh(self.mesh)
         return self._bvh
 
-    def crossed_by(self, starts: np.ndarray, ends: np.ndarray) -> bool:
+    def crossed_by(
+        self, starts: np.ndarray, ends: np.ndarray, near: np.ndarray | None = None
+    ) -> bool:
         """Whether some segment (``starts[k]`` to ``ends[k]``, (K, 3)) provably crosses
         this part's surface, so the surfaces holding the segments meet it (distance
         0). The raycasting scene finds each segment's first triangle (float32); the
         float64 test :func:`~partgraph.geometry.distance.segments_cross_triangles`
-        decides, so a False is only "not proven" and a True is certain."""
+        decides, so a False is only "not proven" and a True is certain. ``near``
+        ((F,) bool): the only triangles the segments can reach (those near the box
+        that holds them), when known; the scene then holds those alone."""
         import open3d as o3d
 
+        scene, rows = self._crossing_scene(near)
         rays = np.hstack([starts - self._origin, ends - starts]).astype(np.float32)
-        hits = self._raycasting_scene().cast_rays(o3d.core.Tensor(rays), nthreads=1)
+        hits = scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)
         # The ray parameter runs from 0 to 1 along the segment. Hits near either end
         # are segments ending on the surface (touching), which the float64 test
         # cannot prove; a proof needs one crossing, so a few hits are enough.
@@ -272,7 +295,8 @@ class PartGeometry:
         hit = np.flatnonzero((t_hit > 1e-4) & (t_hit < 1.0 - 1e-4))[:_CROSSING_TRIES]
         if len(hit) == 0:
             return False
-        faces = self.mesh.faces[hits["primitive_ids"].numpy()[hit].astype(np.int64)]
+        primitive = hits["primitive_ids"].numpy()[hit].astype(np.int64)
+        faces = self.mesh.faces[primitive if rows is None else rows[primitive]]
         triangles = self.mesh.vertices[faces]
         return bool(segments_cross_triangles(starts[hit], ends[hit], triangles).any())
 
