@@ -8,7 +8,8 @@ parts. Pairs whose bounding spheres or boxes are already farther apart than the
 threshold are decided without the exact query (both gaps are lower bounds of the
 distance). For a near pair the exact query runs on the triangles of each part
 that lie near the other's box only (:func:`distance_below`), so its hierarchies
-cost what the contact region costs, not what the parts cost.
+cost what the contact region costs, not what the parts cost. Pairs of copies in the
+same relative position (a row of slats) share one query (:func:`shared_distance_below`).
 """
 
 from __future__ import annotations

@@ -102,7 +102,8 @@ class PartGeometry:
         self._given_hull = hull
         self.motion_memo: dict = {}
         """Symmetry errors and scores of motions of this part onto itself (copies'
-        motions pulled back onto their reference), by motion."""
+        motions pulled back onto their reference), by motion; fits and adjacency
+        answers of pairs whose first part's reference this is, by relative position."""
         if copy_of is None:
             self.copy = (self, np.eye(3), np.zeros(3))
             self.area, self.centroid, self._covariance = surface_moments(mesh)
@@ -241,11 +242,11 @@ class PartGeometry:
         return scene
 
     def _crossing_scene(self, near: np.ndarray | None) -> tuple[object, np.ndarray | None]:
-        """(scene, rows): a raycasting scene for segments that can cross only the
-        triangles ``near`` ((F,) bool), and the part's triangle index of each of its
-        triangles (None: all of them, in order). As for :meth:`bvh_of`, a crop until
-        the crops would add up to more triangles than the part has, then the whole
-        part's scene, built once."""
+        """(scene, rows): a raycasting scene for segments that can reach only the
+        triangles ``near`` ((F,) bool), and ``rows``, the part's index of each scene
+        triangle (None when the scene is the whole part's). As for :meth:`bvh_of`: a
+        crop until the crops would add up to more triangles than the part has, then
+        the whole part's scene, built once."""
         count = len(self.mesh.faces) if near is None else int(near.sum())
         if self._scene is not None or self._cropped_scene_faces + count >= len(self.mesh.faces):
             return self._raycasting_scene(), None
@@ -316,6 +317,10 @@ class PartGeometry:
         )
 
 
+# ---------------------------------------------------------------------------
+# Motions and relative positions of copies: keys of shared measurements
+
+
 def motion_key(
     reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray, step: float = 1e-9
 ) -> bytes:
@@ -326,9 +331,9 @@ def motion_key(
 
 
 POSITION_STEP = 1e-5
-"""Rounding of relative positions (relative to the reference radius) that share a fit:
-coarser than the rounding of OBJ coordinates, so a row of copies spaced evenly in the
-file shares its fits; the actual difference enters the shared error's margin."""
+"""Rounding of relative positions (relative to the reference radius) that share a fit or
+an adjacency answer: coarser than the rounding of OBJ coordinates, so a row of copies
+spaced evenly in the file shares them; the actual difference enters the margins."""
 
 
 @dataclass(frozen=True)
