@@ -237,3 +237,17 @@ def test_the_sign_rule_with_and_without_tie_rounding():
     np.testing.assert_array_equal(
         R.signed_axes_frame(z, w, tie_decimals=None), R.signed_axes_frame(z, w, tie_decimals=12)
     )
+
+
+def test_plain_float_products_match_numpy():
+    """vec3's 3x3 products (used once a sibling pair, where numpy's call overhead is
+    most of the cost) give numpy's values to rounding."""
+    from partgraph.geometry import vec3
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        m, n, p = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=3)
+        rows_m, rows_n = m.tolist(), n.tolist()
+        np.testing.assert_array_equal(vec3.transpose(rows_m), m.T)
+        np.testing.assert_allclose(vec3.matmul(rows_m, rows_n), m @ n, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(vec3.apply(rows_m, tuple(p)), m @ p, rtol=0, atol=1e-14)

@@ -46,7 +46,8 @@ onto itself that is its own inverse (a mirror, a half-turn) measured one way onl
 and scores move at rounding level: dists by < 3e-15, params by < 1e-16 on the fixtures);
 9: adjacency shared between pairs in the same relative position (their ADJ dist is the
 first pair's: it moves by the copies' mismatch, 1e-6 on OBJ-rounded copies; the edge
-sets are the same)."""
+sets are the same), and shared fits moved onto each pair in plain floats (params move
+by < 5e-16)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

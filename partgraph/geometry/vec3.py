@@ -58,3 +58,20 @@ def longest_column(m: Mat) -> Vec:
     columns = [(m[0][c], m[1][c], m[2][c]) for c in range(3)]
     lengths = [dot(col, col) for col in columns]
     return columns[lengths.index(max(lengths))]
+
+
+def transpose(m: Mat) -> tuple[Vec, Vec, Vec]:
+    return ((m[0][0], m[1][0], m[2][0]), (m[0][1], m[1][1], m[2][1]), (m[0][2], m[1][2], m[2][2]))
+
+
+def apply(m: Mat, p: Vec) -> Vec:
+    """The product ``m p`` of a 3x3 matrix (rows) and a vector."""
+    return (dot(m[0], p), dot(m[1], p), dot(m[2], p))
+
+
+def matmul(m: Mat, n: Mat) -> tuple[Vec, Vec, Vec]:
+    """The product ``m n`` of two 3x3 matrices (rows)."""
+    (a, b, c), (d, e, f), (g, h, i) = n
+    return tuple(  # type: ignore[return-value]
+        [(x * a + y * d + z * g, x * b + y * e + z * h, x * c + y * f + z * i) for x, y, z in m]
+    )

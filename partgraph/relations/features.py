@@ -21,6 +21,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from partgraph.geometry import vec3
 from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
 from partgraph.geometry.distance import (
     bounding_sphere,
@@ -98,6 +99,7 @@ class PartGeometry:
         self._bvh = None
         self._cropped_faces = 0  # triangles put into crop hierarchies so far
         self._cropped_scene_faces = 0  # and into crop raycasting scenes
+        self._copy_floats = None
         self._origin = mesh.vertices.mean(axis=0)
         self._given_hull = hull
         self.motion_memo: dict = {}
@@ -131,6 +133,17 @@ class PartGeometry:
     @property
     def is_copy(self) -> bool:
         return self.copy[0] is not self
+
+    @property
+    def copy_floats(self) -> tuple[vec3.Mat, vec3.Vec]:
+        """``copy``'s P (rows) and t in plain floats, for the work done once a pair
+        (cached until ``copy`` is replaced)."""
+        cached = self._copy_floats
+        if cached is None or cached[0] is not self.copy:
+            _, matrix, offset = self.copy
+            rows = tuple(map(tuple, matrix.tolist()))
+            cached = self._copy_floats = (self.copy, rows, tuple(offset.tolist()))
+        return cached[1], cached[2]
 
     @cached_property
     def hull(self) -> HullMeasures:
@@ -344,7 +357,7 @@ class RelativePosition:
     3 translation components, and ``key``, b's reference with that motion rounded to
     :data:`POSITION_STEP`. (Plain floats: every sibling pair has one.)"""
 
-    key: tuple[PartGeometry, bytes]
+    key: tuple[PartGeometry, tuple[int, ...]]
     motion: tuple[float, ...]
 
     def distance_to(self, other: RelativePosition) -> float:
@@ -359,12 +372,16 @@ class RelativePosition:
 def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
     """The pair's :class:`RelativePosition`. Pairs with equal keys and the same r_a are in
     the same relative position, to the rounding of the part files."""
-    reference_a, p_a, t_a = a.copy
-    reference_b, p_b, t_b = b.copy
-    matrix, translation = p_a.T @ p_b, p_a.T @ (t_b - t_a)
-    key = motion_key(reference_a, matrix, translation, POSITION_STEP)
-    motion = tuple(matrix.ravel().tolist()) + tuple(translation.tolist())
-    return RelativePosition((reference_b, key), motion)
+    (p_a, t_a), (p_b, t_b) = a.copy_floats, b.copy_floats
+    turn = vec3.transpose(p_a)
+    matrix, translation = vec3.matmul(turn, p_b), vec3.apply(turn, vec3.sub(t_b, t_a))
+    motion = matrix[0] + matrix[1] + matrix[2] + translation
+    # motion_key's rounding, in plain floats (a tuple of ints, not bytes).
+    radius = a.copy[0].radius
+    key = tuple([round(v / POSITION_STEP) for v in motion[:9]]) + tuple(
+        [round(v / radius / POSITION_STEP) for v in translation]
+    )
+    return RelativePosition((b.copy[0], key), motion)
 
 
 def prepare_siblings(

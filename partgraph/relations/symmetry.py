@@ -197,15 +197,21 @@ def _project_many(
 def symmetry_params(
     kind: str, matrix: np.ndarray, translation: np.ndarray, a: PartGeometry, b: PartGeometry
 ) -> tuple[float, ...]:
-    """StructureNet params (module docstring) of a transform already of type ``kind``.
-    (Plain float arithmetic: it runs for every symmetric pair.)"""
-    t = tuple(translation.tolist())
+    """StructureNet params (module docstring) of a transform already of type ``kind``."""
+    return _params(kind, matrix.tolist(), tuple(translation.tolist()), a, b)
+
+
+def _params(
+    kind: str, matrix: vec3.Mat, t: vec3.Vec, a: PartGeometry, b: PartGeometry
+) -> tuple[float, ...]:
+    """:func:`symmetry_params` of a matrix (rows) and translation in plain floats (it
+    runs for every symmetric pair)."""
     if kind == "TRANS_SYM":
         return _no_negative_zero(t)
     ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
     mid = vec3.scale(vec3.add(ca, cb), 0.5)
     if kind == "REF_SYM":
-        n = _mirror_normal_of(matrix.tolist())
+        n = _mirror_normal_of(matrix)
         # Oriented from a to b; between coincident centroids (np.allclose's rule,
         # written out: it runs for every reflection found), by its largest component.
         if vec3.dot(n, vec3.sub(cb, ca)) < 0 or (
@@ -216,7 +222,7 @@ def symmetry_params(
         offset = vec3.dot(t, n) / 2.0  # the plane is n . x = offset
         point = vec3.sub(mid, vec3.scale(n, vec3.dot(n, mid) - offset))
         return _no_negative_zero(point + n)
-    axis, angle = axis_angle_of(matrix.tolist())
+    axis, angle = axis_angle_of(matrix)
     # Pivot: the solution of (I - R) p = t perpendicular to the axis,
     # p = (t + cot(angle / 2) axis x t) / 2 (t without its component along the axis),
     # moved along the axis to the point nearest the centroids' midpoint.
@@ -578,37 +584,37 @@ def fit_copies(
     own dense error decides."""
     settings = settings or FitSettings()
     position = position if position is not None else relative_position(a, b)
-    reference, p_a, t_a = a.copy
+    reference = a.copy[0]
     key = ("fit", kind, *position.key, round(threshold / reference.radius, 9))
     memo = reference.motion_memo
     if key not in memo:
         fit = fit_symmetry(kind, a, b, threshold, settings, axes)
         # Between copies of one reference the error was measured on it; else on a and b.
         measured = 0.0 if b.copy[0] is reference else a.copy_mismatch + b.copy_mismatch
-        # Stored in the reference's frame: C_a^-1 S C_a.
-        memo[key] = (
-            None
-            if fit is None
-            else (
-                p_a.T @ fit.matrix @ p_a,
-                p_a.T @ (fit.matrix @ t_a + fit.translation - t_a),
-                fit.error,
-                measured,
-                position,
-            )
-        )
+        memo[key] = None if fit is None else (*_in_reference_frame(a, fit), measured, position)
         if fit is None:
             return None
         return _decided_on_the_pair(a, b, fit, threshold, settings, measured)
     if memo[key] is None:
         return None
     g_matrix, g_translation, error, measured, shared = memo[key]
-    matrix = p_a @ g_matrix @ p_a.T  # C_a G C_a^-1
-    translation = p_a @ g_translation + t_a - matrix @ t_a
-    params = symmetry_params(kind, matrix, translation, a, b)
-    fit = SymmetryFit(kind, matrix, translation, params, error)
+    # C_a G C_a^-1, in plain floats: this runs for every pair sharing a fit.
+    p_a, t_a = a.copy_floats
+    matrix = vec3.matmul(vec3.matmul(p_a, g_matrix), vec3.transpose(p_a))
+    translation = vec3.sub(vec3.add(vec3.apply(p_a, g_translation), t_a), vec3.apply(matrix, t_a))
+    params = _params(kind, matrix, translation, a, b)
+    fit = SymmetryFit(kind, np.array(matrix), np.array(translation), params, error)
     off = measured + position.distance_to(shared)
     return _decided_on_the_pair(a, b, fit, threshold, settings, off)
+
+
+def _in_reference_frame(a: PartGeometry, fit: SymmetryFit) -> tuple[vec3.Mat, vec3.Vec, float]:
+    """(G matrix rows, G translation, error) of a fit of a onto a partner, moved into the
+    frame of a's reference: ``G = C_a^-1 S C_a``, plain floats."""
+    _, p_a, t_a = a.copy
+    matrix = p_a.T @ fit.matrix @ p_a
+    translation = p_a.T @ (fit.matrix @ t_a + fit.translation - t_a)
+    return tuple(map(tuple, matrix.tolist())), tuple(translation.tolist()), fit.error
 
 
 def _decided_on_the_pair(
