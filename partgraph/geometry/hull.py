@@ -23,6 +23,7 @@ them along :data:`WIDTH_DIRECTIONS`, a sound pre-filter for translational symmet
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,11 +80,12 @@ def directional_widths(points: np.ndarray) -> np.ndarray:
     return projected.max(axis=1) - projected.min(axis=1)
 
 
-def may_be_translates(widths_a: np.ndarray, widths_b: np.ndarray, r: float) -> bool:
+def may_be_translates(widths_a: Sequence[float], widths_b: Sequence[float], r: float) -> bool:
     """False when no translation maps a shape with :func:`directional_widths`
     ``widths_a`` within Hausdorff distance ``r`` of one with ``widths_b``; True
-    otherwise (maybe). The relative slack of 1e-9 absorbs rounding, as below."""
-    gap = np.abs(np.asarray(widths_a) - np.asarray(widths_b)).max()
+    otherwise (maybe). The relative slack of 1e-9 absorbs rounding, as below. (Fastest
+    on tuples of floats: the relations stage asks it for every sibling pair.)"""
+    gap = max([abs(x - y) for x, y in zip(widths_a, widths_b, strict=True)])
     return bool(gap <= 2.0 * r * (1.0 + 1e-9) + 1e-12)
 
 

@@ -151,10 +151,11 @@ class PartGeometry:
         return self.copy[0].hull if self.is_copy else hull_measures(self._outline)
 
     @cached_property
-    def widths(self) -> np.ndarray:
-        """(13,) :func:`~partgraph.geometry.hull.directional_widths` of the surface
-        (translational-symmetry pre-filter; a copy's own, as they depend on direction)."""
-        return directional_widths(self._outline)
+    def widths(self) -> tuple[float, ...]:
+        """The 13 :func:`~partgraph.geometry.hull.directional_widths` of the surface, as
+        floats (translational-symmetry pre-filter, once a pair; a copy's own, as they
+        depend on direction)."""
+        return tuple(directional_widths(self._outline).tolist())
 
     @property
     def _outline(self) -> np.ndarray:
