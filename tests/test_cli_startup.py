@@ -104,7 +104,9 @@ def test_data_command_modules_do_not_import_torch(module):
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300
     )
     assert done.returncode == 0, done.stderr
-    assert _imported(json.loads(done.stdout.splitlines()[-1]), ("torch",)) == []
+    workers = json.loads(done.stdout.splitlines()[-1])
+    assert _imported(workers, ("torch", "dash", "plotly")) == []
+    assert _imported(workers, ("open3d",)) == ["open3d"]
 
 
 def test_detect_relations_run_does_not_import_torch():
@@ -116,7 +118,8 @@ def test_detect_relations_run_does_not_import_torch():
 
 def test_build_dataset_run_and_its_workers_do_not_import_torch(tmp_path):
     """In-process (one worker, no time limit) the CLI's own modules show; the worker
-    processes import what the pool preloads and what process_shape needs."""
+    processes import what the pool preloads and what process_shape needs: Open3D,
+    but not its drawing package's dash and plotly."""
     root = tmp_path / "root" / "data_v0"
     root.mkdir(parents=True)
     (root / FIXTURE_SHAPE.name).symlink_to(FIXTURE_SHAPE)
@@ -133,7 +136,9 @@ def test_build_dataset_run_and_its_workers_do_not_import_torch(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300
     )
     assert done.returncode == 0, done.stderr
-    assert _imported(json.loads(done.stdout.splitlines()[-1]), ("torch",)) == []
+    workers = json.loads(done.stdout.splitlines()[-1])
+    assert _imported(workers, ("torch", "dash", "plotly")) == []
+    assert _imported(workers, ("open3d",)) == ["open3d"]
 
 
 # ---------------------------------------------------------------------------

@@ -35,7 +35,9 @@ PRELOAD = [
     "partgraph.geometry.obb",
     "partgraph.geometry.sampling",
     "partgraph.relations.detect",
-    "open3d",  # 1.5 s to import: once in the server, not in every worker
+    # Open3D without its drawing package (1 s to import, not 1.5): once in the
+    # server, not in every worker.
+    "partgraph.dataset.headless",
 ]
 
 
