@@ -151,6 +151,12 @@ class PartGeometry:
         return self.copy[0].hull if self.is_copy else hull_measures(self._outline)
 
     @cached_property
+    def reach(self) -> float:
+        """The largest distance (shape units) of a point of the part from the origin,
+        bounded by its bounding sphere: how far a turn moves it, per unit of turn."""
+        return math.hypot(*self.sphere_center.tolist()) + self.radius
+
+    @cached_property
     def widths(self) -> tuple[float, ...]:
         """The 13 :func:`~partgraph.geometry.hull.directional_widths` of the surface, as
         floats (translational-symmetry pre-filter, once a pair; a copy's own, as they
@@ -364,10 +370,8 @@ class RelativePosition:
     def distance_to(self, other: RelativePosition) -> float:
         """How far (shape units) b's reference moves between the two positions: a bound
         from its bounding sphere, which holds every one of its vertices."""
-        reference = self.key[0]
-        reach = math.hypot(*reference.sphere_center.tolist()) + reference.radius
         turn = math.dist(self.motion[:9], other.motion[:9])  # Frobenius >= spectral
-        return turn * reach + math.dist(self.motion[9:], other.motion[9:])
+        return turn * self.key[0].reach + math.dist(self.motion[9:], other.motion[9:])
 
 
 def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:

@@ -587,7 +587,8 @@ def fit_copies(
     reference = a.copy[0]
     key = ("fit", kind, *position.key, round(threshold / reference.radius, 9))
     memo = reference.motion_memo
-    if key not in memo:
+    shared_fit = memo.get(key, _UNSEEN)
+    if shared_fit is _UNSEEN:
         fit = fit_symmetry(kind, a, b, threshold, settings, axes)
         # Between copies of one reference the error was measured on it; else on a and b.
         measured = 0.0 if b.copy[0] is reference else a.copy_mismatch + b.copy_mismatch
@@ -595,9 +596,9 @@ def fit_copies(
         if fit is None:
             return None
         return _decided_on_the_pair(a, b, fit, threshold, settings, measured)
-    if memo[key] is None:
+    if shared_fit is None:
         return None
-    g_matrix, g_translation, error, measured, shared = memo[key]
+    g_matrix, g_translation, error, measured, shared = shared_fit
     # C_a G C_a^-1, in plain floats: this runs for every pair sharing a fit.
     p_a, t_a = a.copy_floats
     matrix = vec3.matmul(vec3.matmul(p_a, g_matrix), vec3.transpose(p_a))
@@ -606,6 +607,9 @@ def fit_copies(
     fit = SymmetryFit(kind, np.array(matrix), np.array(translation), params, error)
     off = measured + position.distance_to(shared)
     return _decided_on_the_pair(a, b, fit, threshold, settings, off)
+
+
+_UNSEEN = object()  # a memo key not looked up before (None: no fit was found)
 
 
 def _in_reference_frame(a: PartGeometry, fit: SymmetryFit) -> tuple[vec3.Mat, vec3.Vec, float]:
