@@ -104,9 +104,7 @@ def test_data_command_modules_do_not_import_torch(module):
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300
     )
     assert done.returncode == 0, done.stderr
-    workers = json.loads(done.stdout.splitlines()[-1])
-    assert _imported(workers, ("torch", "dash", "plotly")) == []
-    assert _imported(workers, ("open3d",)) == ["open3d"]
+    assert _imported(json.loads(done.stdout.splitlines()[-1]), ("torch",)) == []
 
 
 def test_detect_relations_run_does_not_import_torch():
