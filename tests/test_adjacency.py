@@ -238,16 +238,22 @@ def _slat_row(count: int, gap_fraction: float) -> list[PartMesh]:
     ]
 
 
+def _counted_queries(monkeypatch) -> list[int]:
+    """A list that gets an entry for every exact query (:func:`distance_below` call)."""
+    calls: list[int] = []
+    measure = adjacency.distance_below
+    monkeypatch.setattr(
+        adjacency, "distance_below", lambda *args: calls.append(1) or measure(*args)
+    )
+    return calls
+
+
 def test_pairs_in_the_same_relative_position_share_one_distance(monkeypatch):
     """Six evenly spaced copies: five neighbour pairs in one relative position, so one
     exact query; every neighbour pair is adjacent at the spacing's gap (to the 1e-6
     rounding of the copies), and the decisions are those of each pair alone."""
     row = _slat_row(6, 0.5)
-    calls = []
-    measure = adjacency.distance_below
-    monkeypatch.setattr(
-        adjacency, "distance_below", lambda *args: calls.append(1) or measure(*args)
-    )
+    calls = _counted_queries(monkeypatch)
     config = RelationConfig(types=("ADJ",))
     edges = detect_sibling_relations(row, ["slat"] * 6, config)
     assert len(calls) == 1
@@ -266,11 +272,7 @@ def test_a_shared_distance_that_its_margin_could_carry_across_the_threshold_is_m
     parts = prepare_siblings(row, ["slat"] * 4)
     for part in parts[1:]:
         part.copy_mismatch = 0.6 * pair_threshold(parts[0], part)  # margin > |0.5 t - t|
-    calls = []
-    measure = adjacency.distance_below
-    monkeypatch.setattr(
-        adjacency, "distance_below", lambda *args: calls.append(1) or measure(*args)
-    )
+    calls = _counted_queries(monkeypatch)
     edges = detect_from_geometry(parts, ["slat"] * 4, RelationConfig(types=("ADJ",)))
     assert len(calls) == 3
     assert [(e.part_a, e.part_b) for e in edges] == [(0, 1), (1, 2), (2, 3)]
