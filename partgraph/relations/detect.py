@@ -189,22 +189,30 @@ def _same_line(
 def detect_from_geometry(
     parts: list[PartGeometry | None], labels: list[str], config: RelationConfig
 ) -> list[Edge]:
-    """Edges between prepared parts (None: a part without geometry, no edges)."""
+    """Edges between prepared parts (None: a part without geometry, no edges), sorted
+    by (part_a, part_b, type in :data:`EDGE_TYPES` order): pairs are visited in that
+    order and each pair's edges sorted by type."""
     edges = []
     axes: list[tuple[np.ndarray, np.ndarray]] = []
-    gaps = sibling_gaps(parts) if "ADJ" in config.types else None
+    # Plain floats: one lookup a pair.
+    gaps = sibling_gaps(parts).tolist() if "ADJ" in config.types else None
     for i in range(len(parts)):
         for j in range(i + 1, len(parts)):
             if parts[i] is None or parts[j] is None:
                 continue
             symmetric = not config.same_label_only or labels[i] == labels[j]
-            gap = float(gaps[i, j]) if gaps is not None else None
+            gap = gaps[i][j] if gaps is not None else None
             found = pair_relations(parts[i], parts[j], symmetric, config, gap, axes)
+            if not found:
+                continue
             _remember_axes(axes, found, max(parts[i].radius, parts[j].radius))
+            found.sort(key=lambda relation: _TYPE_ORDER[relation[0]])
             edges.extend(Edge(i, j, kind, params, dist) for kind, params, dist in found)
             _join_exact_copies(parts, i, j, found, config)
-    order = {t: k for k, t in enumerate(EDGE_TYPES)}
-    return sorted(edges, key=lambda e: (e.part_a, e.part_b, order[e.type]))
+    return edges
+
+
+_TYPE_ORDER = {t: k for k, t in enumerate(EDGE_TYPES)}
 
 
 def detect_sibling_relations(
