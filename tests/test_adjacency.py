@@ -279,3 +279,30 @@ def test_a_shared_distance_that_its_margin_could_carry_across_the_threshold_is_m
     for e in edges:
         own = exact_distance(prepare_part(row[e.part_a]), prepare_part(row[e.part_b]))
         assert e.dist == own
+
+
+@pytest.mark.parametrize("fraction", [0.98, 0.9999, 1.0001, 1.0005, 1.02])
+def test_shared_adjacency_decides_as_each_pair_alone_near_the_threshold(fraction):
+    """Rows of turned, finely tessellated copies whose neighbours are ``fraction`` x the
+    threshold apart (within the copies' rounding for the middle three), coordinates
+    rounded to 6 decimals: sharing never changes which pairs are adjacent, and a shared
+    distance is the pair's own to the rounding."""
+    rng = np.random.default_rng(int(fraction * 1e4))
+    ball = _sphere(0.1, [0.0, 0.0, 0.0], subdivisions=2)
+    turn = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+    part = PartMesh(ball.vertices @ turn.T * [1.0, 0.7, 0.5], ball.faces)
+    first = prepare_part(part)
+    step = float(np.ptp(part.vertices[:, 0]))
+    for _ in range(3):  # the spacing that puts the neighbours `fraction` x the threshold apart
+        moved = prepare_part(PartMesh(part.vertices + [step, 0.0, 0.0], part.faces))
+        step += fraction * pair_threshold(first, moved) - exact_distance(first, moved)
+    row = [PartMesh(np.round(part.vertices + [k * step, 0, 0], 6), part.faces) for k in range(5)]
+    config = RelationConfig(types=("ADJ",))
+    edges = detect_sibling_relations(row, ["ball"] * 5, config)
+    shared = {(e.part_a, e.part_b): e.dist for e in edges}
+    for i in range(5):
+        for j in range(i + 1, 5):
+            alone = detect_sibling_relations([row[i], row[j]], ["ball"] * 2, config)
+            assert ((i, j) in shared) == bool(alone)
+            if alone:
+                assert shared[(i, j)] == pytest.approx(alone[0].dist, abs=2e-6)
