@@ -343,11 +343,20 @@ class PartGeometry:
 
 def motion_key(
     reference: PartGeometry, matrix: np.ndarray, translation: np.ndarray, step: float = 1e-9
-) -> bytes:
+) -> tuple[int, ...]:
     """A motion of the reference onto itself, rounded (to ``step``; translations relative
     to its radius), as a dictionary key."""
-    values = np.concatenate([matrix.ravel(), translation / reference.radius])
-    return (np.rint(values / step) + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one key
+    return _rounded_motion(matrix.ravel().tolist(), translation.tolist(), reference, step)
+
+
+def _rounded_motion(
+    entries: Sequence[float], translation: Sequence[float], reference: PartGeometry, step: float
+) -> tuple[int, ...]:
+    """:func:`motion_key` of a matrix's 9 entries (row by row) and a translation, plain
+    floats (every sibling pair has a key): integers, so -0.0 and 0.0 are one key."""
+    radius = reference.radius
+    rounded = [round(v / step) for v in entries] + [round(v / radius / step) for v in translation]
+    return tuple(rounded)
 
 
 POSITION_STEP = 1e-5
@@ -381,11 +390,7 @@ def relative_position(a: PartGeometry, b: PartGeometry) -> RelativePosition:
     turn = vec3.transpose(p_a)
     matrix, translation = vec3.matmul(turn, p_b), vec3.apply(turn, vec3.sub(t_b, t_a))
     motion = matrix[0] + matrix[1] + matrix[2] + translation
-    # motion_key's rounding, in plain floats (a tuple of ints, not bytes).
-    radius = a.copy[0].radius
-    key = tuple([round(v / POSITION_STEP) for v in motion[:9]]) + tuple(
-        [round(v / radius / POSITION_STEP) for v in translation]
-    )
+    key = _rounded_motion(motion[:9], translation, a.copy[0], POSITION_STEP)
     return RelativePosition((b.copy[0], key), motion)
 
 

@@ -406,16 +406,15 @@ def _undoes_itself(part: PartGeometry, matrix: np.ndarray, translation: np.ndarr
     + |M t + t|`` is that small, so the samples mapped back land where the samples
     mapped forward do: a two-way error or score of the part onto itself is its
     one-way value (half the work). (Plain floats: it runs for every such error.)"""
-    m, t = matrix.tolist(), translation.tolist()
-    columns = [(m[0][c], m[1][c], m[2][c]) for c in range(3)]
-    square = [
-        [vec3.dot(row, col) - (1.0 if r == c else 0.0) for c, col in enumerate(columns)]
-        for r, row in enumerate(m)
+    m, t = matrix.tolist(), tuple(translation.tolist())
+    off = [
+        x - (1.0 if r == c else 0.0)
+        for r, row in enumerate(vec3.matmul(m, m))
+        for c, x in enumerate(row)
     ]
-    turn = math.sqrt(sum(x * x for row in square for x in row))  # Frobenius >= spectral norm
-    shift = vec3.add(tuple(vec3.dot(row, t) for row in m), t)
-    reach = vec3.norm(tuple(part.sphere_center.tolist())) + part.radius  # largest |x| on it
-    return turn * reach + vec3.norm(shift) <= SELF_INVERSE_TOLERANCE * part.radius
+    turn = math.sqrt(sum(x * x for x in off))  # |M^2 - I|, Frobenius >= spectral norm
+    shift = vec3.add(vec3.apply(m, t), t)
+    return turn * part.reach + vec3.norm(shift) <= SELF_INVERSE_TOLERANCE * part.radius
 
 
 # ---------------------------------------------------------------------------
