@@ -22,8 +22,9 @@ output is deterministic. Children without geometry get no edges.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,14 @@ from partgraph.relations.features import (
     prepare_siblings,
     relative_position,
 )
-from partgraph.relations.symmetry import FitSettings, fit_copies, transform_from_params
+from partgraph.relations.shared_params import shared_params
+from partgraph.relations.symmetry import (
+    SYMMETRY_TYPES,
+    FitSettings,
+    PendingParams,
+    fit_copies,
+    transform_from_params,
+)
 
 
 class RelationError(PartgraphError, ValueError):
@@ -106,10 +114,13 @@ def pair_relations(
     config: RelationConfig,
     gap: float | None = None,
     axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
-) -> list[tuple[str, tuple[float, ...], float]]:
+    defer: Collection[str] = (),
+) -> list[tuple[str, tuple[float, ...] | PendingParams, float]]:
     """(type, params, dist) of every relation that holds from part a to part b;
     ``gap``: a lower bound of their surface distance (:func:`sibling_gaps`), if known;
-    ``axes``: rotation axes found between other siblings (:func:`fit_symmetry`)."""
+    ``axes``: rotation axes found between other siblings (:func:`fit_symmetry`);
+    ``defer``: symmetry types whose params may come back pending, when shared from
+    an earlier pair (:func:`~partgraph.relations.shared_params.shared_params`)."""
     found = []
     position = None  # the pair's relative position, found when first needed
     if "ADJ" in config.types:
@@ -130,7 +141,7 @@ def pair_relations(
             continue
         if kind == "TRANS_SYM" and not could_be_translated(a, b, threshold):
             continue
-        fit = fit_copies(kind, a, b, threshold, config.fit, position, axes)
+        fit = fit_copies(kind, a, b, threshold, config.fit, position, axes, kind in defer)
         if fit is not None and fit.error < threshold:
             found.append((kind, fit.params, fit.error))
     return found
@@ -192,7 +203,7 @@ def detect_from_geometry(
     """Edges between prepared parts (None: a part without geometry, no edges), sorted
     by (part_a, part_b, type in :data:`EDGE_TYPES` order): pairs are visited in that
     order and each pair's edges sorted by type."""
-    edges = []
+    rows = []
     axes: list[tuple[np.ndarray, np.ndarray]] = []
     # Plain floats: one lookup a pair.
     gaps = sibling_gaps(parts).tolist() if "ADJ" in config.types else None
@@ -202,14 +213,39 @@ def detect_from_geometry(
                 continue
             symmetric = not config.same_label_only or labels[i] == labels[j]
             gap = gaps[i][j] if gaps is not None else None
-            found = pair_relations(parts[i], parts[j], symmetric, config, gap, axes)
+            defer = _deferrable(parts[i], parts[j], axes)
+            found = pair_relations(parts[i], parts[j], symmetric, config, gap, axes, defer)
             if not found:
                 continue
             _remember_axes(axes, found, max(parts[i].radius, parts[j].radius))
             found.sort(key=lambda relation: _TYPE_ORDER[relation[0]])
-            edges.extend(Edge(i, j, kind, params, dist) for kind, params, dist in found)
+            rows.extend((i, j, kind, params, dist) for kind, params, dist in found)
             _join_exact_copies(parts, i, j, found, config)
-    return edges
+    return _edges(rows)
+
+
+def _deferrable(
+    a: PartGeometry, b: PartGeometry, axes: Sequence[tuple[np.ndarray, np.ndarray]]
+) -> tuple[str, ...]:
+    """The symmetry types whose params no later step of the pair loop reads: none
+    between two copy classes (a join may need them); a rotation's only once
+    :data:`MAX_KNOWN_AXES` axes are remembered."""
+    if a.copy[0] is not b.copy[0]:
+        return ()
+    if len(axes) < MAX_KNOWN_AXES:
+        return _NO_ROTATION
+    return SYMMETRY_TYPES
+
+
+_NO_ROTATION = tuple(t for t in SYMMETRY_TYPES if t != "ROT_SYM")
+
+
+def _edges(rows: list[tuple[int, int, str, Any, float]]) -> list[Edge]:
+    """The edges of (part_a, part_b, type, params, dist) rows, pending params computed."""
+    waiting = [k for k, row in enumerate(rows) if isinstance(row[3], PendingParams)]
+    for k, params in zip(waiting, shared_params([rows[k][3] for k in waiting]), strict=True):
+        rows[k] = (*rows[k][:3], params, rows[k][4])
+    return [Edge(i, j, kind, params, dist) for i, j, kind, params, dist in rows]
 
 
 _TYPE_ORDER = {t: k for k, t in enumerate(EDGE_TYPES)}

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -198,17 +199,23 @@ def symmetry_params(
     kind: str, matrix: np.ndarray, translation: np.ndarray, a: PartGeometry, b: PartGeometry
 ) -> tuple[float, ...]:
     """StructureNet params (module docstring) of a transform already of type ``kind``."""
-    return _params(kind, matrix.tolist(), tuple(translation.tolist()), a, b)
+    return params_of_motion(
+        kind,
+        matrix.tolist(),
+        tuple(translation.tolist()),
+        tuple(a.centroid.tolist()),
+        tuple(b.centroid.tolist()),
+    )
 
 
-def _params(
-    kind: str, matrix: vec3.Mat, t: vec3.Vec, a: PartGeometry, b: PartGeometry
+def params_of_motion(
+    kind: str, matrix: vec3.Mat, t: vec3.Vec, ca: vec3.Vec, cb: vec3.Vec
 ) -> tuple[float, ...]:
-    """:func:`symmetry_params` of a matrix (rows) and translation in plain floats (it
-    runs for every symmetric pair)."""
+    """:func:`symmetry_params` of a matrix (rows) and translation between parts with
+    centroids ``ca`` and ``cb``, in plain floats (it runs for every symmetric pair;
+    :mod:`partgraph.relations.shared_params` computes the same floats for many)."""
     if kind == "TRANS_SYM":
         return _no_negative_zero(t)
-    ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
     mid = vec3.scale(vec3.add(ca, cb), 0.5)
     if kind == "REF_SYM":
         n = _mirror_normal_of(matrix)
@@ -568,7 +575,8 @@ def fit_copies(
     settings: FitSettings | None = None,
     position: RelativePosition | None = None,
     axes: Sequence[tuple[np.ndarray, np.ndarray]] = (),
-) -> SymmetryFit | None:
+    defer: bool = False,
+) -> SymmetryFit | SharedFit | None:
     """:func:`fit_symmetry`, shared between pairs in the same relative position: with
     a = C_a(r_a) and b = C_b(r_b), pairs with the same references and equal
     ``C_a^-1 C_b`` differ by one motion D (a' = D a, b' = D b), so ``D S D^-1`` fits
@@ -580,7 +588,8 @@ def fit_copies(
 
     A shared error holds for a pair to twice those differences
     (:func:`_decided_on_the_pair`); closer than that to the threshold, the pair's
-    own dense error decides."""
+    own dense error decides. ``defer``: a shared fit that holds comes back as a
+    :class:`SharedFit`, its params left for the caller to compute with other pairs'."""
     settings = settings or FitSettings()
     position = position if position is not None else relative_position(a, b)
     reference = a.copy[0]
@@ -591,33 +600,83 @@ def fit_copies(
         fit = fit_symmetry(kind, a, b, threshold, settings, axes)
         # Between copies of one reference the error was measured on it; else on a and b.
         measured = 0.0 if b.copy[0] is reference else a.copy_mismatch + b.copy_mismatch
-        memo[key] = None if fit is None else (*_in_reference_frame(a, fit), measured, position)
+        memo[key] = None if fit is None else (_in_reference_frame(a, fit), measured, position)
         if fit is None:
             return None
         return _decided_on_the_pair(a, b, fit, threshold, settings, measured)
     if shared_fit is None:
         return None
-    g_matrix, g_translation, error, measured, shared = shared_fit
-    # C_a G C_a^-1, in plain floats: this runs for every pair sharing a fit.
-    p_a, t_a = a.copy_floats
-    matrix = vec3.matmul(vec3.matmul(p_a, g_matrix), vec3.transpose(p_a))
-    translation = vec3.sub(vec3.add(vec3.apply(p_a, g_translation), t_a), vec3.apply(matrix, t_a))
-    params = _params(kind, matrix, translation, a, b)
-    fit = SymmetryFit(kind, np.array(matrix), np.array(translation), params, error)
+    (g_arrays, g_floats, error), measured, shared = shared_fit
     off = measured + position.distance_to(shared)
+    _, p_a, t_a = a.copy
+    if defer and not _near_threshold(a, b, error, threshold, off):
+        pending = PendingParams(kind, *g_arrays, p_a, t_a, a.centroid, b.centroid)
+        return SharedFit(kind, pending, error)
+    matrix, translation = motion_of_pair(a.copy_floats, g_floats)
+    ca, cb = tuple(a.centroid.tolist()), tuple(b.centroid.tolist())
+    params = params_of_motion(kind, matrix, translation, ca, cb)
+    fit = SymmetryFit(kind, np.array(matrix), np.array(translation), params, error)
     return _decided_on_the_pair(a, b, fit, threshold, settings, off)
 
 
 _UNSEEN = object()  # a memo key not looked up before (None: no fit was found)
 
 
-def _in_reference_frame(a: PartGeometry, fit: SymmetryFit) -> tuple[vec3.Mat, vec3.Vec, float]:
-    """(G matrix rows, G translation, error) of a fit of a onto a partner, moved into the
-    frame of a's reference: ``G = C_a^-1 S C_a``, plain floats."""
+class PendingParams(NamedTuple):
+    """What the params of a fit shared from an earlier pair are computed from
+    (:func:`motion_of_pair`, then :func:`params_of_motion`): its ``kind``, its motion
+    G in the frame of a's reference (``g_matrix`` (3, 3), ``g_translation`` (3,)),
+    a's copy motion C_a (``p_a`` (3, 3), ``t_a`` (3,)) when the pair was visited, and
+    the two centroids (3,)."""
+
+    kind: str
+    g_matrix: np.ndarray
+    g_translation: np.ndarray
+    p_a: np.ndarray
+    t_a: np.ndarray
+    centroid_a: np.ndarray
+    centroid_b: np.ndarray
+
+
+class SharedFit(NamedTuple):
+    """:func:`fit_copies`' answer with ``defer``: a fit shared from an earlier pair whose
+    ``error`` (shape units) holds for this pair, its ``params`` still to compute
+    (:func:`partgraph.relations.shared_params.shared_params`, many pairs at once)."""
+
+    type: str
+    params: PendingParams
+    error: float
+
+
+def motion_of_pair(
+    copy_a: tuple[vec3.Mat, vec3.Vec], g: tuple[vec3.Mat, vec3.Vec]
+) -> tuple[vec3.Mat, vec3.Vec]:
+    """``S = C_a G C_a^-1`` of a's copy motion C_a (P rows, t) and a motion G of its
+    reference (matrix rows, translation), in plain floats: (S matrix rows, S translation)."""
+    (p_a, t_a), (g_matrix, g_translation) = copy_a, g
+    matrix = vec3.matmul(vec3.matmul(p_a, g_matrix), vec3.transpose(p_a))
+    translation = vec3.sub(vec3.add(vec3.apply(p_a, g_translation), t_a), vec3.apply(matrix, t_a))
+    return matrix, translation
+
+
+def _in_reference_frame(
+    a: PartGeometry, fit: SymmetryFit
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[vec3.Mat, vec3.Vec], float]:
+    """(G as arrays, G in plain floats, error) of a fit of a onto a partner, moved into
+    the frame of a's reference: ``G = C_a^-1 S C_a`` (matrix, translation)."""
     _, p_a, t_a = a.copy
     matrix = p_a.T @ fit.matrix @ p_a
     translation = p_a.T @ (fit.matrix @ t_a + fit.translation - t_a)
-    return tuple(map(tuple, matrix.tolist())), tuple(translation.tolist()), fit.error
+    floats = (tuple(map(tuple, matrix.tolist())), tuple(translation.tolist()))
+    return (matrix, translation), floats, fit.error
+
+
+def _near_threshold(
+    a: PartGeometry, b: PartGeometry, error: float, threshold: float, off: float
+) -> bool:
+    """Whether an error measured on surfaces ``off`` (shape units) from a's and b's may
+    lie across the threshold from the pair's own (:func:`_decided_on_the_pair`)."""
+    return abs(error - threshold) <= 2.0 * (a.copy_mismatch + b.copy_mismatch + off)
 
 
 def _decided_on_the_pair(
@@ -632,8 +691,7 @@ def _decided_on_the_pair(
     references in their places (0: on a copy class's reference itself) holds for a
     and b to twice that plus their own mismatch; closer than that to the threshold,
     the pair's own dense error decides."""
-    margin = 2.0 * (a.copy_mismatch + b.copy_mismatch + off)
-    if abs(fit.error - threshold) > margin:
+    if not _near_threshold(a, b, fit.error, threshold, off):
         return fit
     error = fitting_error(
         a, b, fit.matrix, fit.translation, quantile=settings.quantile, dense=True, reuse=False
