@@ -12,8 +12,7 @@ The values are the same floats as the one-pair code
 :func:`~partgraph.relations.symmetry.params_of_motion`), not merely close: every sum
 and product is written out in the same order on float64 arrays (numpy's element-wise
 operations round like Python's floats), and the transcendental functions (atan2, tan) are Python's
-``math`` functions on each element. Half-turns, whose axis takes a branch of its
-own, take :func:`~partgraph.geometry.rotation.axis_angle_of` element by element.
+``math`` functions on each element.
 """
 
 from __future__ import annotations
@@ -23,7 +22,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from partgraph.geometry.rotation import axis_angle_of
 from partgraph.relations.symmetry import PendingParams, motion_of_pair, params_of_motion
 
 SMALL_BATCH = 16
@@ -33,19 +31,19 @@ operations cost more than the floats there)."""
 
 def shared_params(pending: Sequence[PendingParams]) -> list[tuple[float, ...]]:
     """The StructureNet params of each pending fit (docs/format.md 2.4.1), in order."""
-    out: list[tuple[float, ...] | None] = [None] * len(pending)
-    for kind in ("TRANS_SYM", "REF_SYM", "ROT_SYM"):
-        rows = [k for k, p in enumerate(pending) if p.kind == kind]
-        if not rows:
-            continue
+    groups: dict[str, list[int]] = {}
+    for k, p in enumerate(pending):
+        groups.setdefault(p.kind, []).append(k)
+    out: list[tuple[float, ...]] = [()] * len(pending)
+    for kind, rows in groups.items():
         group = [pending[k] for k in rows]
         if len(group) < SMALL_BATCH:
             values = [_one(p) for p in group]
         else:
-            values = [tuple(v) for v in _many(kind, group).tolist()]
+            values = list(map(tuple, _many(kind, group).tolist()))
         for k, v in zip(rows, values, strict=True):
             out[k] = v
-    return out  # type: ignore[return-value]
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -90,17 +88,18 @@ def _cross(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def _many(kind: str, group: Sequence[PendingParams]) -> np.ndarray:
     """(K, 3 | 6 | 7) params of K pending fits of one ``kind``."""
-    p_a = np.stack([p.p_a for p in group])
-    t_a = np.stack([p.t_a for p in group])
-    g_matrix = np.stack([p.g_matrix for p in group])
-    g_translation = np.stack([p.g_translation for p in group])
+    # np.array, not np.stack: a third of the cost for thousands of small arrays.
+    p_a = np.array([p.p_a for p in group])
+    t_a = np.array([p.t_a for p in group])
+    g_matrix = np.array([p.g_matrix for p in group])
+    g_translation = np.array([p.g_translation for p in group])
     # S = C_a G C_a^-1: M = P G P^T, t = P g + t_a - M t_a.
     matrix = _matmul(_matmul(p_a, g_matrix), p_a.transpose(0, 2, 1))
     translation = (_apply(p_a, g_translation) + t_a) - _apply(matrix, t_a)
     if kind == "TRANS_SYM":
         return translation + 0.0
-    ca = np.stack([p.centroid_a for p in group])
-    cb = np.stack([p.centroid_b for p in group])
+    ca = np.array([p.centroid_a for p in group])
+    cb = np.array([p.centroid_b for p in group])
     mid = (ca + cb) * 0.5
     if kind == "REF_SYM":
         return _reflection_params(matrix, translation, ca, cb, mid) + 0.0
@@ -138,13 +137,42 @@ def _rotation_params(matrix: np.ndarray, t: np.ndarray, mid: np.ndarray) -> np.n
     cos = np.minimum(np.maximum(((m[:, 0, 0] + m[:, 1, 1]) + m[:, 2, 2] - 1.0) / 2.0, -1.0), 1.0)
     sin = np.sqrt(_dot(w, w)) / 2.0
     angle = np.array([math.atan2(s, c) for s, c in zip(sin.tolist(), cos.tolist(), strict=True)])
-    with np.errstate(divide="ignore", invalid="ignore"):  # those rows are replaced below
+    turned = sin > 1e-6
+    with np.errstate(divide="ignore", invalid="ignore"):  # the other rows are replaced below
         axis = w * (1.0 / (2.0 * sin))[:, None]
-    for k in np.flatnonzero(~(sin > 1e-6)).tolist():  # no turn, or a half-turn
-        axis_k, angle[k] = axis_angle_of(m[k].tolist())
-        axis[k] = axis_k
+    still = ~turned & (cos > 0)
+    axis[still], angle[still] = (0.0, 0.0, 1.0), 0.0
+    half = ~turned & ~(cos > 0)
+    if half.any():
+        axis[half], angle[half] = _half_turn_axes(m[half], cos[half]), math.pi
     across = t - axis * _dot(t, axis)[:, None]
     cot = np.array([1.0 / math.tan(x / 2.0) if x > 1e-9 else 0.0 for x in angle.tolist()])
     pivot = (across + _cross(axis, across) * cot[:, None]) * 0.5
     pivot = pivot + axis * _dot(mid - pivot, axis)[:, None]
     return np.concatenate([pivot, axis, angle[:, None]], axis=1)
+
+
+def _half_turn_axes(m: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """(K, 3) unit axes of half-turns (K, 3, 3) (``axis_angle_of``'s branch at angle pi):
+    the longest column of the symmetric part minus cos I, its largest component positive."""
+    xy, xz, yz = (
+        (m[:, 0, 1] + m[:, 1, 0]) / 2.0,
+        (m[:, 0, 2] + m[:, 2, 0]) / 2.0,
+        (m[:, 1, 2] + m[:, 2, 1]) / 2.0,
+    )
+    columns = np.stack(  # [k, column, component]
+        [
+            np.stack([m[:, 0, 0] - cos, xy, xz], axis=1),
+            np.stack([xy, m[:, 1, 1] - cos, yz], axis=1),
+            np.stack([xz, yz, m[:, 2, 2] - cos], axis=1),
+        ],
+        axis=1,
+    )
+    lengths = (columns[:, :, 0] * columns[:, :, 0] + columns[:, :, 1] * columns[:, :, 1]) + columns[
+        :, :, 2
+    ] * columns[:, :, 2]
+    rows = np.arange(len(m))
+    best = np.argmax(lengths, axis=1)
+    axis = columns[rows, best] * (1.0 / np.sqrt(lengths[rows, best]))[:, None]
+    lead = axis[rows, np.argmax(np.abs(axis), axis=1)]
+    return np.where((lead > 0)[:, None], axis, axis * -1.0)
