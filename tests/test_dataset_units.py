@@ -19,6 +19,7 @@ from partgraph.dataset.config import (
 from partgraph.dataset.progress import Progress
 from partgraph.dataset.splits import assign_splits, hashed_split, load_official_splits
 from partgraph.dataset.stats import clean_reasons
+from partgraph.dataset.summary import ShapeSummary, summarize
 from partgraph.hierarchy import Part, Shape
 from partgraph.io.semantics import bundled_semantics
 
@@ -70,12 +71,12 @@ def test_official_split_wins_and_unlisted_ids_fall_back(tmp_path):
     assert len(bundled) == 4489 + 617 + 1217
 
 
-def _chair(children_labels: list[str]) -> Shape:
+def _chair(children_labels: list[str]) -> ShapeSummary:
     base = Part(
         "chair_base",
         children=[Part("regular_leg_base", children=[Part(lbl) for lbl in children_labels])],
     )
-    return Shape(Part("chair", children=[base]), anno_id="1", category="Chair")
+    return summarize(Shape(Part("chair", children=[base]), anno_id="1", category="Chair"), "")
 
 
 def test_clean_rule_flags_other_unknown_labels_and_too_many_children():

@@ -133,7 +133,8 @@ def test_bundled_semantics_match_partnet_release():
 
 
 def test_semantics_file_round_trip_and_derivation(tmp_path):
-    sem = derive_semantics("Thing", [chair()])
+    paths = [(p.full_label, bool(p.children)) for p in chair().parts()]
+    sem = derive_semantics("Thing", paths)
     assert sem.paths == (
         "chair",
         "chair/chair_seat",

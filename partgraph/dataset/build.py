@@ -22,15 +22,16 @@ from typing import Any
 import numpy as np
 
 from partgraph.dataset.config import RECORDS_DIR, ShapeTask
+from partgraph.dataset.summary import file_digest, summarize
 from partgraph.geometry.congruence import CopyIndex
 from partgraph.geometry.hull import convex_hull, hull_points
 from partgraph.geometry.mesh import clean_subtree_meshes
 from partgraph.geometry.obb import box_in_frame, fit_obb
 from partgraph.geometry.sampling import sample_shape
 from partgraph.hierarchy import Part, PartMesh, Shape
-from partgraph.io.atomic import write_text_atomic
+from partgraph.io.atomic import write_bytes_atomic, write_text_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
-from partgraph.io.structurenet import geo_dir, hier_dir, write_points_npz, write_shape_json
+from partgraph.io.structurenet import geo_dir, hier_dir, shape_to_json, write_points_npz
 from partgraph.relations.detect import RelationConfig, annotate_relations
 
 STAGES: tuple[str, ...] = ("read", "box", "sample", "relations", "write")
@@ -144,15 +145,19 @@ def _mark(record: dict[str, Any], stage: str, since: tuple[float, float]) -> Non
 
 
 def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
-    """Write the npz, then the build record, then the JSON (see the module docstring)."""
+    """Write the npz, then the build record (with the shape's summary for the
+    dataset-wide files), then the JSON (see the module docstring)."""
     start = _clock()
     json_path, npz_path = shape_paths(out, shape.category, shape.anno_id)
     shape.validate(require_boxes=True)
     write_points_npz(npz_path, np.stack([p.points for p in shape.parts()]))
+    data = shape_to_json(shape).encode("utf-8")
+    summary = summarize(shape, file_digest(data)).to_record()
     # The record on disk precedes the JSON, so its write time leaves out the JSON itself.
     _mark(record, "write", start)
-    write_record(out, record)
-    write_shape_json(json_path, shape)
+    # The summary goes to disk only: the records a run collects stay small.
+    write_record(out, {**record, "summary": summary})
+    write_bytes_atomic(json_path, data)
 
 
 # ---------------------------------------------------------------------------
@@ -221,7 +226,9 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
     settings), ``status`` (``written`` or ``failed``), ``notes`` (what the reader
     tolerated), ``error`` (stage, type, node, reason; None when written), ``timing``
     and ``cpu`` (wall and CPU seconds per stage), ``peak_rss_mb`` (the worker
-    process's peak memory so far), ``nodes``.
+    process's peak memory so far), ``nodes``. The record on disk of a written shape
+    also holds its ``summary`` (:class:`~partgraph.dataset.summary.ShapeSummary`: what
+    the dataset-wide files need of it, with the digest of its hierarchy file).
     """
     record = _new_record(task)
     shape: Shape | None = None

@@ -19,14 +19,11 @@ from partgraph import __version__
 from partgraph.dataset.build import read_record, shape_paths
 from partgraph.dataset.scan import ShapeEntry
 from partgraph.dataset.splits import write_splits
-from partgraph.hierarchy import EDGE_TYPES, Shape
+from partgraph.dataset.summary import ShapeSummary, read_summary
+from partgraph.hierarchy import EDGE_TYPES
 from partgraph.io.atomic import write_text_atomic
 from partgraph.io.semantics import Semantics, semantics_for, write_semantics
-from partgraph.io.structurenet import (
-    StructureNetFormatError,
-    read_shape_json,
-    semantics_path,
-)
+from partgraph.io.structurenet import StructureNetFormatError, semantics_path
 
 STATS_FILE = "stats.json"
 REPORT_FILE = "report.jsonl"
@@ -37,34 +34,34 @@ def is_other_label(label: str) -> bool:
     return label.lower().startswith("other")
 
 
-def clean_reasons(shape: Shape, vocabulary: Semantics, max_children: int) -> list[str]:
+def clean_reasons(shape: ShapeSummary, vocabulary: Semantics, max_children: int) -> list[str]:
     """Why a shape stays out of the ``_no_other_less_than_10_parts`` subset (empty: clean)."""
     reasons = []
-    for part in shape.parts():
-        where = f"part {part.id} ({part.full_label})"
-        if len(part.children) > max_children:
-            reasons.append(f"{where} has {len(part.children)} children, more than {max_children}")
-        if is_other_label(part.label):
+    parts = zip(shape.labels, shape.full_labels, shape.children, strict=True)
+    for index, (label, full_label, children) in enumerate(parts):
+        where = f"part {index} ({full_label})"
+        if children > max_children:
+            reasons.append(f"{where} has {children} children, more than {max_children}")
+        if is_other_label(label):
             reasons.append(f"{where} is unlabelled")
-        elif part.full_label not in vocabulary:
+        elif full_label not in vocabulary:
             reasons.append(f"{where}: label not in the {vocabulary.category} vocabulary")
     return reasons
 
 
-def _averages(shapes: list[Shape]) -> dict[str, Any]:
+def _averages(shapes: list[ShapeSummary]) -> dict[str, Any]:
     count = len(shapes)
-    per_type = Counter(e.type for s in shapes for p in s.parts() for e in p.edges)
 
     def mean(values: list[int]) -> float:
         return round(sum(values) / count, 4) if count else 0.0
 
     return {
         "shapes": count,
-        "avg_parts": mean([len(s.parts()) for s in shapes]),
-        "avg_leaves": mean([len(s.leaves()) for s in shapes]),
-        "avg_depth": mean([s.depth() for s in shapes]),
-        "avg_edges": mean([s.num_edges() for s in shapes]),
-        "edges_per_type": {t: per_type.get(t, 0) for t in EDGE_TYPES},
+        "avg_parts": mean([s.parts for s in shapes]),
+        "avg_leaves": mean([s.leaves for s in shapes]),
+        "avg_depth": mean([s.depth for s in shapes]),
+        "avg_edges": mean([s.num_edges for s in shapes]),
+        "edges_per_type": {t: sum(s.edges[t] for s in shapes) for t in EDGE_TYPES},
     }
 
 
@@ -86,19 +83,21 @@ def _failure_reason(error: dict[str, Any]) -> str:
 class _OnDisk:
     """What the files say about one category's shapes."""
 
-    shapes: dict[str, Shape] = field(default_factory=dict)
+    shapes: dict[str, ShapeSummary] = field(default_factory=dict)
     failures: dict[str, dict[str, Any]] = field(default_factory=dict)  # anno_id -> report line
     failed_by_reason: Counter[str] = field(default_factory=Counter)
     notes: dict[str, list[str]] = field(default_factory=dict)
     records: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _read_written(out: Path, category: str, entry: ShapeEntry, disk: _OnDisk) -> None:
+def _read_written(
+    out: Path, category: str, entry: ShapeEntry, record: dict[str, Any] | None, disk: _OnDisk
+) -> None:
     json_path, npz_path = shape_paths(out, category, entry.anno_id)
     try:
         if not npz_path.is_file():
             raise StructureNetFormatError(f"{npz_path.name} is missing")
-        disk.shapes[entry.anno_id] = read_shape_json(json_path, category)
+        disk.shapes[entry.anno_id] = read_summary(json_path, record, entry.anno_id, category)
     except StructureNetFormatError as exc:
         disk.failed_by_reason["unreadable output"] += 1
         disk.failures[entry.anno_id] = _report_line(
@@ -115,7 +114,7 @@ def _read_category(out: Path, category: str, entries: list[ShapeEntry]) -> _OnDi
             disk.records.append(record)
             disk.notes[entry.anno_id] = record.get("notes", [])
         if shape_paths(out, category, entry.anno_id)[0].is_file():
-            _read_written(out, category, entry, disk)
+            _read_written(out, category, entry, record, disk)
         elif record is not None and record.get("status") == "failed":
             disk.failed_by_reason[record["error"]["type"]] += 1
             disk.failures[entry.anno_id] = _report_line(
@@ -156,12 +155,13 @@ def _finalize_category(
     """(category stats, report lines, build records) of one category; writes its split
     lists and semantics file."""
     disk = _read_category(out, category, entries)
-    vocabulary = semantics_for(category, disk.shapes.values())
+    paths = (path for shape in disk.shapes.values() for path in shape.labelled_paths())
+    vocabulary = semantics_for(category, paths)
     write_semantics(semantics_path(out, category), vocabulary)
     clean, report, kinds = _flag(disk, entries, vocabulary, max_children)
     written = list(disk.shapes)
     failed = sum(disk.failed_by_reason.values())
-    labels = Counter(p.full_label for s in disk.shapes.values() for p in s.parts())
+    labels = Counter(label for s in disk.shapes.values() for label in s.full_labels)
     stats = {
         "found": len(entries),
         "written": len(written),

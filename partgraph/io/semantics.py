@@ -19,7 +19,6 @@ from importlib import resources
 from pathlib import Path
 
 from partgraph.errors import PartgraphError
-from partgraph.hierarchy import Shape
 from partgraph.io.atomic import write_text_atomic
 
 LABEL_TYPES = ("leaf", "subcomponents", "subtypes")
@@ -122,25 +121,29 @@ def bundled_semantics(category: str) -> Semantics | None:
     return parse_semantics(resource.read_text(encoding="utf-8"), name, str(resource))
 
 
-def derive_semantics(category: str, shapes: Iterable[Shape]) -> Semantics:
-    """A vocabulary from the labels the shapes use: paths sorted, a path's type is
-    ``leaf`` when it only ever labels leaves, else ``subcomponents``."""
+def derive_semantics(category: str, paths: Iterable[tuple[str, bool]]) -> Semantics:
+    """A vocabulary from the label paths parts use, each with whether that part has
+    children (e.g. ``(p.full_label, bool(p.children)) for p in shape.parts()``): paths
+    sorted, a path's type is ``leaf`` when it only ever labels leaves, else
+    ``subcomponents``."""
     internal: set[str] = set()
     seen: set[str] = set()
-    for shape in shapes:
-        for part in shape.root.preorder():
-            seen.add(part.full_label)
-            if part.children:
-                internal.add(part.full_label)
-    paths = sorted(seen)
+    for path, has_children in paths:
+        seen.add(path)
+        if has_children:
+            internal.add(path)
+    ordered = sorted(seen)
     return Semantics(
-        category, tuple(paths), tuple("subcomponents" if p in internal else "leaf" for p in paths)
+        category,
+        tuple(ordered),
+        tuple("subcomponents" if p in internal else "leaf" for p in ordered),
     )
 
 
-def semantics_for(category: str, shapes: Iterable[Shape] = ()) -> Semantics:
-    """The bundled vocabulary when there is one, else one derived from ``shapes``."""
-    return bundled_semantics(category) or derive_semantics(category, shapes)
+def semantics_for(category: str, paths: Iterable[tuple[str, bool]] = ()) -> Semantics:
+    """The bundled vocabulary when there is one, else one derived from the label
+    ``paths`` (:func:`derive_semantics`)."""
+    return bundled_semantics(category) or derive_semantics(category, paths)
 
 
 def label_colors(
