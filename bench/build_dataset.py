@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 from partgraph.dataset import STAGES, BuildConfig, build_dataset
-from partgraph.dataset.build import RECORDS_DIR
+from partgraph.dataset.config import RECORDS_DIR
 from partgraph.fixtures.generate import generate
 
 TARGETS = {"standard": 10.0, "partnet-like": 4.0, "heavy": 2.0}

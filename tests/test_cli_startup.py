@@ -139,6 +139,23 @@ def test_build_dataset_run_and_its_workers_do_not_import_torch(tmp_path):
     assert _imported(workers, ("open3d",)) == ["open3d"]
 
 
+def test_a_pooled_build_leaves_the_pipeline_to_its_workers(tmp_path):
+    """With worker processes the CLI's own process only scans, schedules and writes the
+    dataset-wide files: it imports neither scipy nor Open3D (the forkserver does, while
+    the parent scans)."""
+    root = tmp_path / "root" / "data_v0"
+    root.mkdir(parents=True)
+    for anno_id in ("910000", "910001"):
+        (root / anno_id).symlink_to(FIXTURE_SHAPE.parent / anno_id)
+    out = tmp_path / "out"
+    result = _run_cli(
+        ["build-dataset", str(root.parent), "--out", str(out), "-q", "--workers", "2"]
+    )
+    assert result["code"] == 0, result["output"]
+    assert _imported(result["modules"], ("scipy", "open3d", "torch")) == []
+    assert len(list(out.glob("chair_hier/*.json"))) == 2
+
+
 # ---------------------------------------------------------------------------
 # The lazy table against the real commands
 

@@ -22,7 +22,7 @@ from click.testing import CliRunner
 
 from cli.main import cli
 from partgraph.dataset import BuildConfig, DaskUnavailableError, build_dataset, merge_dataset
-from partgraph.dataset.build import RECORDS_DIR
+from partgraph.dataset.config import RECORDS_DIR
 from partgraph.dataset.fingerprint import BuildRefusedError
 from partgraph.dataset.splits import hashed_split
 from partgraph.fixtures import BAD_KINDS, write_bad_shape

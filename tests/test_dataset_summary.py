@@ -9,7 +9,7 @@ import pytest
 
 import partgraph.dataset.summary as summary_module
 from partgraph.dataset import BuildConfig, build_dataset, merge_dataset
-from partgraph.dataset.build import record_path
+from partgraph.dataset.records import record_path
 from partgraph.dataset.summary import file_digest, read_summary, summarize
 from partgraph.io.structurenet import read_shape_json
 

@@ -7,14 +7,27 @@ pick shapes by category, skip written ones, run on a process pool or Dask, then
 lists, semantics, ``stats.json`` and ``report.jsonl`` from what is on disk.
 """
 
-from partgraph.dataset.build import STAGES, process_shape
+from typing import Any
+
 from partgraph.dataset.config import BuildConfig, BuildConfigError, ShapeTask, parse_shard
+from partgraph.dataset.records import STAGES
 from partgraph.dataset.runner import (
     BuildSummary,
     DaskUnavailableError,
     build_dataset,
     merge_dataset,
 )
+
+
+def __getattr__(name: str) -> Any:
+    # process_shape pulls in the whole pipeline (scipy, the geometry): imported on first
+    # use, so the process that only runs a build's workers starts without it.
+    if name == "process_shape":
+        from partgraph.dataset.build import process_shape
+
+        return process_shape
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "STAGES",

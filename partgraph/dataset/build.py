@@ -12,7 +12,6 @@ shape is complete, and a run killed at any moment leaves no half-written file.
 
 from __future__ import annotations
 
-import json
 import resource
 import time
 from collections.abc import Callable
@@ -21,7 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from partgraph.dataset.config import RECORDS_DIR, ShapeTask
+from partgraph.dataset.config import ShapeTask
+from partgraph.dataset.records import (
+    new_record,
+    remove_outputs,
+    shape_paths,
+    write_record,
+)
 from partgraph.dataset.summary import file_digest, summarize
 from partgraph.geometry.congruence import CopyIndex
 from partgraph.geometry.hull import convex_hull, hull_points
@@ -29,12 +34,10 @@ from partgraph.geometry.mesh import clean_subtree_meshes
 from partgraph.geometry.obb import box_in_frame, fit_obb
 from partgraph.geometry.sampling import sample_shape
 from partgraph.hierarchy import Part, PartMesh, Shape
-from partgraph.io.atomic import write_bytes_atomic, write_text_atomic
+from partgraph.io.atomic import write_bytes_atomic
 from partgraph.io.partnet import PartNetError, read_partnet_shape
-from partgraph.io.structurenet import geo_dir, hier_dir, shape_to_json, write_points_npz
+from partgraph.io.structurenet import shape_to_json, write_points_npz
 from partgraph.relations.detect import RelationConfig, annotate_relations
-
-STAGES: tuple[str, ...] = ("read", "box", "sample", "relations", "write")
 
 
 class StageError(Exception):
@@ -43,21 +46,6 @@ class StageError(Exception):
     def __init__(self, stage: str, node: str | None, reason: str, kind: str) -> None:
         self.stage, self.node, self.reason, self.kind = stage, node, reason, kind
         super().__init__(f"{stage}: {reason}")
-
-
-def record_path(out: str | Path, category: str, anno_id: str) -> Path:
-    """``<out>/.partgraph-build/<category lower-cased>/<anno_id>.json``."""
-    return Path(out) / RECORDS_DIR / category.lower() / f"{anno_id}.json"
-
-
-def shape_paths(out: str | Path, category: str, anno_id: str) -> tuple[Path, Path]:
-    """(hierarchy JSON, points npz) of one shape in the dataset."""
-    return hier_dir(out, category) / f"{anno_id}.json", geo_dir(out, category) / f"{anno_id}.npz"
-
-
-def is_written(out: str | Path, category: str, anno_id: str) -> bool:
-    """A shape is written when its JSON exists (it is renamed into place last)."""
-    return shape_paths(out, category, anno_id)[0].is_file()
 
 
 # ---------------------------------------------------------------------------
@@ -160,63 +148,12 @@ def write_stage(shape: Shape, out: str | Path, record: dict[str, Any]) -> None:
     write_bytes_atomic(json_path, data)
 
 
-# ---------------------------------------------------------------------------
-# Records
-
-
-def write_record(out: str | Path, record: dict[str, Any]) -> Path:
-    path = record_path(out, record["category"], record["anno_id"])
-    # Advisory (the files say whether a shape is written): no fsync to wait for.
-    return write_text_atomic(path, json.dumps(record, sort_keys=True) + "\n", durable=False)
-
-
-def read_record(out: str | Path, category: str, anno_id: str) -> dict[str, Any] | None:
-    """The shape's build record, or None when absent or unreadable (a record is advisory:
-    the files themselves say whether a shape is written)."""
-    try:
-        return json.loads(record_path(out, category, anno_id).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-
-
 def _error_fields(stage: str, exc: Exception) -> dict[str, Any]:
     if isinstance(exc, StageError):
         return {"stage": exc.stage, "type": exc.kind, "node": exc.node, "reason": exc.reason}
     if isinstance(exc, PartNetError):
         return {"stage": stage, "type": type(exc).__name__, "node": exc.node, "reason": exc.reason}
     return {"stage": stage, "type": type(exc).__name__, "node": None, "reason": str(exc)}
-
-
-def _remove_stale(task: ShapeTask) -> None:
-    """A shape that fails now must not keep files from an earlier successful run."""
-    for path in shape_paths(task.out, task.category, task.anno_id):
-        path.unlink(missing_ok=True)
-
-
-def _new_record(task: ShapeTask) -> dict[str, Any]:
-    return {
-        "anno_id": task.anno_id,
-        "category": task.category,
-        "fingerprint": task.fingerprint,
-        "status": "written",
-        "notes": [],
-        "error": None,
-        "timing": {},
-        "cpu": {},
-        "peak_rss_mb": 0.0,
-        "nodes": 0,
-    }
-
-
-def record_failure(task: ShapeTask, kind: str, reason: str) -> dict[str, Any]:
-    """Record ``task`` as failed outside :func:`process_shape` (its worker timed out or
-    died): remove its stale files, write and return the record."""
-    record = _new_record(task)
-    record["status"] = "failed"
-    record["error"] = {"stage": "worker", "type": kind, "node": None, "reason": reason}
-    _remove_stale(task)
-    write_record(task.out, record)
-    return record
 
 
 def process_shape(task: ShapeTask) -> dict[str, Any]:
@@ -230,7 +167,7 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
     also holds its ``summary`` (:class:`~partgraph.dataset.summary.ShapeSummary`: what
     the dataset-wide files need of it, with the digest of its hierarchy file).
     """
-    record = _new_record(task)
+    record = new_record(task)
     shape: Shape | None = None
 
     def run(stage: str, call: Callable[[], Any]) -> Any:
@@ -258,6 +195,6 @@ def process_shape(task: ShapeTask) -> dict[str, Any]:
     except Exception as exc:  # a bad shape must never stop the run
         record["status"] = "failed"
         record["error"] = _error_fields(stage, exc)
-        _remove_stale(task)
+        remove_outputs(task)
         write_record(task.out, record)
     return record

@@ -8,7 +8,9 @@ replaced the same way. Either way the run goes on, and a rerun retries the shape
 (failed shapes have no hierarchy file, so they are not skipped).
 
 Workers start from a forkserver preloaded with the pipeline modules and Open3D
-(cheap to fork, no threads inherited from the parent) and never import torch. Tasks are
+(cheap to fork, no threads inherited from the parent) and never import torch; the
+parent imports neither the pipeline nor Open3D, and starts the forkserver before
+it scans the shapes (:func:`start_server`), so the preload runs beside the scan. Tasks are
 handed out largest first (by the size of their mesh files), so a heavy shape
 does not start last and keep one core busy while the others idle.
 """
@@ -27,8 +29,8 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
-from partgraph.dataset.build import process_shape, record_failure
 from partgraph.dataset.config import ShapeTask
+from partgraph.dataset.records import record_failure
 
 PRELOAD = [
     "partgraph.dataset.build",
@@ -68,6 +70,8 @@ def _serve(conn: Connection) -> None:
     """Worker loop: receive a task, send its record; stop on None."""
     # Ctrl-C reaches the whole process group; only the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from partgraph.dataset.build import process_shape  # preloaded: the parent never imports it
+
     while True:
         task = conn.recv()
         if task is None:
@@ -116,6 +120,19 @@ def _context() -> multiprocessing.context.BaseContext:
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(PRELOAD)
     return context
+
+
+def start_server() -> None:
+    """Start the forkserver the workers fork from, if it is not running yet, and return
+    at once: its preload (numpy, scipy, Open3D and the pipeline, a second or more) then
+    runs beside whatever the caller does before its first worker (scanning the shape
+    folders, checking settings), not after it."""
+    if _context().get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    with _one_blas_thread():
+        forkserver.ensure_running()
 
 
 class ShapePool:

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from partgraph.dataset.build import is_written, process_shape, read_record
 from partgraph.dataset.config import (
     RECORDS_DIR,
     BuildConfig,
@@ -33,8 +32,9 @@ from partgraph.dataset.fingerprint import (
     settings_digest,
 )
 from partgraph.dataset.lock import BuildLock
-from partgraph.dataset.pool import ShapePool, available_cores, largest_first
+from partgraph.dataset.pool import ShapePool, available_cores, largest_first, start_server
 from partgraph.dataset.progress import Progress
+from partgraph.dataset.records import is_written, read_record
 from partgraph.dataset.scan import ShapeEntry, in_shard, scan_shapes, select
 from partgraph.dataset.stats import finalize
 from partgraph.errors import PartgraphError
@@ -130,6 +130,8 @@ def remove_temp_files(out: Path, categories: set[str]) -> int:
 
 
 def _in_process(tasks: list[ShapeTask]) -> Iterator[dict[str, Any]]:
+    from partgraph.dataset.build import process_shape  # the pipeline, only where it runs
+
     for task in tasks:
         yield process_shape(task)
 
@@ -146,6 +148,8 @@ def _dask(tasks: list[ShapeTask], address: str) -> Iterator[dict[str, Any]]:
     futures = []
     try:
         # pure=False: every task runs even if an identical one ran before.
+        from partgraph.dataset.build import process_shape
+
         futures = client.map(process_shape, tasks, pure=False)
         for future in as_completed(futures):
             yield future.result()
@@ -154,15 +158,26 @@ def _dask(tasks: list[ShapeTask], address: str) -> Iterator[dict[str, Any]]:
         client.close()
 
 
+def _uses_pool(config: BuildConfig, tasks: int | None = None) -> bool:
+    """Whether a run with ``config`` (and ``tasks`` shapes to build, when known) runs them on
+    worker processes: more than one worker, or a time limit to enforce."""
+    if config.dask_scheduler:
+        return False
+    workers = config.workers or available_cores()
+    if tasks is not None:
+        workers = min(workers, tasks)
+    return workers > 1 or config.shape_timeout is not None
+
+
 def run_tasks(tasks: list[ShapeTask], config: BuildConfig) -> Iterator[dict[str, Any]]:
     """Build records of ``tasks`` as they finish, on the executor the options choose."""
     if not tasks:
         return iter(())
     if config.dask_scheduler:
         return _dask(tasks, config.dask_scheduler)
+    if not _uses_pool(config, len(tasks)):
+        return _in_process(tasks)  # one worker, nothing to time out: no process needed
     workers = min(config.workers or available_cores(), len(tasks))
-    if workers == 1 and config.shape_timeout is None:
-        return _in_process(tasks)  # nothing to time out: no worker process needed
     return ShapePool(workers, config.shape_timeout).run(largest_first(tasks))
 
 
@@ -190,6 +205,8 @@ def build_dataset(config: BuildConfig) -> BuildSummary:
     half-written is left under a final name, and the same call resumes the job.
     """
     start = time.monotonic()
+    if _uses_pool(config):
+        start_server()  # its imports run while the shapes are scanned
     entries, covered = _select(config)
     with BuildLock(config.out, config.shard):
         settings = build_settings(config)

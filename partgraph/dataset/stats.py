@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from partgraph import __version__
-from partgraph.dataset.build import read_record, shape_paths
+from partgraph.dataset.records import STAGES, read_record, shape_paths
 from partgraph.dataset.scan import ShapeEntry
 from partgraph.dataset.splits import write_splits
 from partgraph.dataset.summary import ShapeSummary, read_summary
@@ -189,8 +189,6 @@ def _flag_kind(reason: str) -> str:
 
 
 def _timing(records: list[dict[str, Any]], wall_s: float | None) -> dict[str, Any]:
-    from partgraph.dataset.build import STAGES
-
     totals = {stage: 0.0 for stage in STAGES}
     for record in records:
         for stage, seconds in record.get("timing", {}).items():
