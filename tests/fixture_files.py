@@ -4,13 +4,50 @@ fixture tests (not the generator's own code, so the tests check what it wrote)."
 from __future__ import annotations
 
 import json
+import shutil
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from partgraph.fixtures import primitives as P
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.hierarchy import PartMesh
+
+BUNDLED = Path(__file__).resolve().parents[1] / "fixtures" / "partnet" / "data_v0"
+"""The bundled fixture shape folders."""
+
+
+def linked_root(base: Path, shapes: Sequence[str]) -> Path:
+    """A PartNet root ``base/root`` whose ``data_v0`` links the named bundled shapes."""
+    data = base / "root" / "data_v0"
+    data.mkdir(parents=True)
+    for anno_id in shapes:
+        (data / anno_id).symlink_to(BUNDLED / anno_id)
+    return data.parent
+
+
+def build_fixtures(shapes: Sequence[str], build: Callable[[Path, Path], object]):
+    """Two pytest fixtures over the named bundled shapes: ``built``, (root, out) of one
+    ``build(root, out)`` a module, and ``folder``, (root, a copy of that out) for a
+    test that changes the dataset folder. Assign both in the test module."""
+
+    @pytest.fixture(scope="module")
+    def built(tmp_path_factory):
+        base = tmp_path_factory.mktemp("build")
+        root = linked_root(base, shapes)
+        build(root, base / "reference")
+        return root, base / "reference"
+
+    @pytest.fixture
+    def folder(built, tmp_path):
+        root, reference = built
+        out = tmp_path / "out"
+        shutil.copytree(reference, out, symlinks=True)
+        return root, out
+
+    return built, folder
 
 
 def read_obj(path: Path) -> PartMesh:

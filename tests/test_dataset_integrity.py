@@ -4,7 +4,6 @@ per-shape time limit of ``build-dataset``."""
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -14,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from fixture_files import build_fixtures
 
 from cli.main import cli
 from partgraph.dataset import BuildConfig, build_dataset, merge_dataset
@@ -22,7 +22,6 @@ from partgraph.dataset.fingerprint import BuildRefusedError, fingerprint_path
 from partgraph.dataset.lock import BuildLock
 
 REPO = Path(__file__).resolve().parents[1]
-FIXTURES = REPO / "fixtures" / "partnet" / "data_v0"
 SHAPES = ("910000", "910001", "920000", "930001")
 
 
@@ -43,25 +42,8 @@ def _dataset(out: Path) -> dict[str, bytes]:
     return {k: v for k, v in _files(out).items() if not k.startswith(".") and k != "stats.json"}
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    """Four fixture shapes and their build with the default settings."""
-    base = tmp_path_factory.mktemp("integrity")
-    root = base / "root" / "data_v0"
-    root.mkdir(parents=True)
-    for anno_id in SHAPES:
-        (root / anno_id).symlink_to(FIXTURES / anno_id)
-    out = base / "reference"
-    build_dataset(_config(root.parent, out))
-    return root.parent, out
-
-
-@pytest.fixture
-def folder(built, tmp_path):
-    root, reference = built
-    out = tmp_path / "out"
-    shutil.copytree(reference, out, symlinks=True)
-    return root, out
+# Four fixture shapes and their build with the default settings; `folder`: a copy per test.
+built, folder = build_fixtures(SHAPES, lambda root, out: build_dataset(_config(root, out)))
 
 
 def _cli(*args: str):

@@ -2,10 +2,9 @@
 the hierarchy file still has the bytes the record describes."""
 
 import json
-import shutil
 from pathlib import Path
 
-import pytest
+from fixture_files import build_fixtures
 
 import partgraph.dataset.summary as summary_module
 from partgraph.dataset import BuildConfig, build_dataset, merge_dataset
@@ -13,8 +12,6 @@ from partgraph.dataset.records import record_path
 from partgraph.dataset.summary import file_digest, read_summary, summarize
 from partgraph.io.structurenet import read_shape_json
 
-REPO = Path(__file__).resolve().parents[1]
-FIXTURES = REPO / "fixtures" / "partnet" / "data_v0"
 SHAPES = ("910000", "910001", "910002")
 
 
@@ -28,24 +25,8 @@ def _stats(out: Path) -> dict:
     return stats
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    base = tmp_path_factory.mktemp("summary")
-    root = base / "root" / "data_v0"
-    root.mkdir(parents=True)
-    for anno_id in SHAPES:
-        (root / anno_id).symlink_to(FIXTURES / anno_id)
-    out = base / "out"
-    build_dataset(_config(root.parent, out))
-    return root.parent, out
-
-
-@pytest.fixture
-def folder(built, tmp_path):
-    root, reference = built
-    out = tmp_path / "out"
-    shutil.copytree(reference, out, symlinks=True)
-    return root, out
+# `folder`: a copy of the module's build per test.
+built, folder = build_fixtures(SHAPES, lambda root, out: build_dataset(_config(root, out)))
 
 
 def _hierarchy(out: Path, anno_id: str) -> Path:
