@@ -62,7 +62,8 @@ def _one(p: PendingParams) -> tuple[float, ...]:
 
 
 def _dot(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    return (p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1]) + p[:, 2] * q[:, 2]
+    """Dot products along the last axis (..., 3) -> (...)."""
+    return (p[..., 0] * q[..., 0] + p[..., 1] * q[..., 1]) + p[..., 2] * q[..., 2]
 
 
 def _apply(m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -111,13 +112,11 @@ def _reflection_params(
 ) -> np.ndarray:
     """(K, 6) plane point and normal (:func:`params_of_motion` of REF_SYM)."""
     # I - M = 2 n n^T: n is its longest column (the first on a tie), normalised.
-    columns = np.eye(3) - matrix  # [k, row, column]
-    lengths = (columns[:, 0, :] * columns[:, 0, :] + columns[:, 1, :] * columns[:, 1, :]) + columns[
-        :, 2, :
-    ] * columns[:, 2, :]
+    columns = (np.eye(3) - matrix).transpose(0, 2, 1)  # [k, column, row]
+    lengths = _dot(columns, columns)
     best = np.argmax(lengths, axis=1)
     rows = np.arange(len(matrix))
-    n = columns[rows, :, best] * (1.0 / np.sqrt(lengths[rows, best]))[:, None]
+    n = columns[rows, best] * (1.0 / np.sqrt(lengths[rows, best]))[:, None]
     # Oriented from a to b; between coincident centroids, by its largest component.
     largest = n[rows, np.argmax(np.abs(n), axis=1)]
     coincident = np.all(np.abs(ca - cb) <= 1e-8 + 1e-5 * np.abs(cb), axis=1)
@@ -168,9 +167,7 @@ def _half_turn_axes(m: np.ndarray, cos: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     )
-    lengths = (columns[:, :, 0] * columns[:, :, 0] + columns[:, :, 1] * columns[:, :, 1]) + columns[
-        :, :, 2
-    ] * columns[:, :, 2]
+    lengths = _dot(columns, columns)
     rows = np.arange(len(m))
     best = np.argmax(lengths, axis=1)
     axis = columns[rows, best] * (1.0 / np.sqrt(lengths[rows, best]))[:, None]
