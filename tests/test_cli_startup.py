@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 import pytest
+from fixture_files import linked_root
 
 from cli.main import COMMANDS, LazyGroup, cli, load_command
 from partgraph import __version__
@@ -143,14 +144,9 @@ def test_a_pooled_build_leaves_the_pipeline_to_its_workers(tmp_path):
     """With worker processes the CLI's own process only scans, schedules and writes the
     dataset-wide files: it imports neither scipy nor Open3D (the forkserver does, while
     the parent scans)."""
-    root = tmp_path / "root" / "data_v0"
-    root.mkdir(parents=True)
-    for anno_id in ("910000", "910001"):
-        (root / anno_id).symlink_to(FIXTURE_SHAPE.parent / anno_id)
+    root = linked_root(tmp_path, ("910000", "910001"))
     out = tmp_path / "out"
-    result = _run_cli(
-        ["build-dataset", str(root.parent), "--out", str(out), "-q", "--workers", "2"]
-    )
+    result = _run_cli(["build-dataset", str(root), "--out", str(out), "-q", "--workers", "2"])
     assert result["code"] == 0, result["output"]
     assert _imported(result["modules"], ("scipy", "open3d", "torch")) == []
     assert len(list(out.glob("chair_hier/*.json"))) == 2
