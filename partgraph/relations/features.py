@@ -69,13 +69,13 @@ def surface_moments(mesh: PartMesh) -> tuple[float, np.ndarray, np.ndarray]:
 class PartGeometry:
     """Cached geometry of one part (see the module docstring). Lengths in shape units.
 
-    Always computed: the cleaned ``mesh``, ``area``, area-weighted ``centroid`` and
-    the bounding sphere (``sphere_center``, ``radius``).
+    Always computed: the cleaned ``mesh`` and the bounding sphere (``sphere_center``,
+    ``radius``).
 
-    Computed on first use (most parts never enter a symmetry test): the ``hull``
-    measures (a sound symmetry pre-filter), ``frames``, (rotation (3, 3), extents
-    (3,)) pairs for the principal axes and the fitted box, the extents being the
-    ranges of the vertices along the frame's axes;
+    Computed on first use (most parts never enter a symmetry test): ``area`` and the
+    area-weighted ``centroid``, the ``hull`` measures (a sound symmetry pre-filter),
+    ``frames``, (rotation (3, 3), extents (3,)) pairs for the principal axes and the
+    fitted box, the extents being the ranges of the vertices along the frame's axes;
     ``samples`` (S, 3) with unit ``normals`` (S, 3) and their KD-``tree``; the exact
     point-to-surface and surface-to-surface query structures.
     """
@@ -106,21 +106,46 @@ class PartGeometry:
         """Symmetry errors and scores of motions of this part onto itself (copies'
         motions pulled back onto their reference), by motion; fits and adjacency
         answers of pairs whose first part's reference this is, by relative position."""
+        # The moments wait for a symmetry test (most parts never get one); a copy's
+        # come from the motion it was made a copy by, even after a join moves it.
+        self._moved_from = copy_of
         if copy_of is None:
             self.copy = (self, np.eye(3), np.zeros(3))
-            self.area, self.centroid, self._covariance = surface_moments(mesh)
             # The sphere and the hull measures depend on the hull only; the sphere's
             # search is exact on all vertices too, and cheaper there than a new hull.
             center, radius = bounding_sphere(self._outline, hull_first=False)
         else:
             reference, matrix, offset = self.copy = copy_of
             # A moved copy: every measure of the surface is the reference's, moved.
-            self.area = reference.area
-            self.centroid = matrix @ reference.centroid + offset
-            self._covariance = matrix @ reference._covariance @ matrix.T
             center, radius = matrix @ reference.sphere_center + offset, reference.radius
         self.sphere_center = np.asarray(center, dtype=np.float64)
         self.radius = float(radius)
+
+    @cached_property
+    def _moments(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(area, centroid (3,), covariance (3, 3)): :func:`surface_moments`, or for a
+        copy its reference's, moved."""
+        if self._moved_from is None:
+            return surface_moments(self.mesh)
+        reference, matrix, offset = self._moved_from
+        return (
+            reference.area,
+            matrix @ reference.centroid + offset,
+            matrix @ reference._covariance @ matrix.T,
+        )
+
+    @property
+    def area(self) -> float:
+        return self._moments[0]
+
+    @property
+    def centroid(self) -> np.ndarray:
+        """(3,) the area-weighted centroid of the surface."""
+        return self._moments[1]
+
+    @property
+    def _covariance(self) -> np.ndarray:
+        return self._moments[2]
 
     copy: tuple[PartGeometry, np.ndarray, np.ndarray]
     """(reference, P, t): this part's surface is the reference's moved by ``x -> P x + t``
