@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import partgraph.dataset.build as build_module
+import partgraph.geometry.congruence as congruence
 from partgraph.dataset.build import box_stage
 from partgraph.geometry.congruence import CopyIndex, copy_transform
 from partgraph.geometry.obb import box_contains, fit_obb
@@ -167,3 +168,58 @@ def test_copies_written_with_six_decimals_are_still_copies():
     matrix, _, value, mismatch = index.find(copy)
     np.testing.assert_array_equal(matrix, MIRROR_X)
     assert value == "left" and 0.0 < mismatch < 2e-6
+
+
+def _grid_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """A 12 x 12 grid of vertices (rows tying in x and y by the dozen) with two
+    triangles a cell, and two more vertices that tie along the congruence sweep to
+    1e-9 while lying 0.05 apart, each in a triangle of its own."""
+    u, v = np.meshgrid(np.linspace(0.0, 0.4, 12), np.linspace(0.0, 0.3, 12), indexing="ij")
+    grid = np.column_stack([u.ravel(), v.ravel(), 0.02 * np.sin(7.0 * u.ravel())])
+    sweep = np.array(congruence._SWEEP) / np.linalg.norm(congruence._SWEEP)
+    across = np.cross(sweep, [0.0, 0.0, 1.0])
+    tie = np.array([0.2, 0.15, 0.1])
+    points = np.vstack([grid, tie, tie + 0.05 * across / np.linalg.norm(across) + 1e-9 * sweep])
+    corners = [(i * 12 + j, (i + 1) * 12 + j) for i in range(11) for j in range(11)]
+    cells = [(a, b, a + 1) for a, b in corners] + [(b, b + 1, a + 1) for a, b in corners]
+    cells += [(144, 0, 1), (145, 2, 3)]
+    return points, np.array(cells)
+
+
+def test_a_copy_out_of_lexicographic_order_is_matched_along_the_sweep(monkeypatch):
+    """Rounding noise reorders a grid's tied rows lexicographically and swaps the two
+    near-tied vertices along the sweep: the moved copy is still found, triangle for
+    triangle (so its vertices were paired right), without a nearest-neighbour search."""
+    points, faces = _grid_mesh()
+    rng = np.random.default_rng(4)
+    sweep = np.array(congruence._SWEEP) / np.linalg.norm(congruence._SWEEP)
+    noisy = points + rng.uniform(-2e-7, 2e-7, size=points.shape)
+    noisy[144] = points[144] + 3e-7 * sweep  # the near-tied pair swaps places along it
+    noisy[145] = points[145] - 3e-7 * sweep
+    shuffle = rng.permutation(len(points))
+    copy = (noisy + [1.0, 0.0, 0.0])[shuffle]
+    copy_faces = np.argsort(shuffle)[faces]
+    index = CopyIndex()
+    index.add(points, "grid", faces)
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("the nearest-neighbour search ran")
+
+    monkeypatch.setattr(congruence, "cKDTree", no_search)
+    matrix, _, value, mismatch = index.find(copy, copy_faces)
+    np.testing.assert_array_equal(matrix, np.eye(3))
+    assert value == "grid" and 3e-7 < mismatch < 1e-6
+    # A vertex moved within the tolerance along each axis but farther than it (and
+    # across its radius, which stays, so only the pairing can tell): no copy.
+    limit = congruence.COPY_TOLERANCE * 0.4
+    centred = copy[0] - copy.mean(axis=0)
+    k, i, j = np.argsort(-np.abs(centred))  # the largest component balances the others
+    step = np.zeros(3)
+    step[i], step[j] = np.sign(centred[i]), -np.sign(centred[j])
+    step[k] = -(centred[i] * step[i] + centred[j] * step[j]) / centred[k]
+    step *= 0.9 * limit
+    assert np.abs(step).max() <= 0.9 * limit < limit < np.linalg.norm(step)
+    copy[0] += step
+    monkeypatch.undo()
+    assert index.find(copy, copy_faces) is None
+    assert copy_transform(points, copy) is None  # nor by its vertices alone

@@ -93,6 +93,16 @@ class _Entry:
         """(H, 3) the centred points in lexicographic order."""
         return self.centred.take(self.order, axis=0)
 
+    @cached_property
+    def sweep(self) -> np.ndarray:
+        """(H,) the rows of the centred points in :func:`_sweep_order`."""
+        return _sweep_order(self.centred)
+
+    @cached_property
+    def swept_rows(self) -> np.ndarray:
+        """(H, 3) the centred points in :func:`_sweep_order`."""
+        return self.centred.take(self.sweep, axis=0)
+
     @property
     def tree(self) -> cKDTree:
         if self._tree is None:
@@ -222,14 +232,19 @@ def _correspondence(
 ) -> tuple[np.ndarray, float] | None:
     """(index, mismatch): for each moved point (H, 3) the row of ``query`` within
     ``limit`` of it, and the largest such distance, when the two sets match one to
-    one; else None. Both sorted lexicographically first (copies usually line up),
-    then, when rounding reorders ties, nearest neighbours both ways."""
+    one; else None. Both sorted lexicographically first (copies whose coordinates
+    round alike line up, each coordinate within ``limit``); then along a sweep,
+    where a few rows out of line are paired among themselves
+    (:func:`_swept_correspondence`); then nearest neighbours both ways."""
     order = np.lexsort(moved.T[::-1])
     gaps = np.abs(moved.take(order, axis=0) - query.sorted_rows)
     if gaps.max() <= limit:
         index = np.empty(len(moved), dtype=np.int64)
         index[order] = query.order
         return index, _largest(gaps)
+    found = _swept_correspondence(moved, query, limit)
+    if found is not None:
+        return found
     gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
     if gap.max() > limit:
         return None
@@ -241,9 +256,62 @@ def _correspondence(
     return index, float(gap.max())
 
 
+SWAPPED_ROWS = 128
+"""Most rows out of line in sweep order that :func:`_swept_correspondence` pairs among
+themselves (all against all); more go to the nearest-neighbour search."""
+
+
+def _swept_correspondence(
+    moved: np.ndarray, query: _Entry, limit: float
+) -> tuple[np.ndarray, float] | None:
+    """:func:`_correspondence` without a search, when the sets match row for row in
+    :func:`_sweep_order`, each pair within ``limit`` (distance, as the search's),
+    except at most ``SWAPPED_ROWS`` rows (near ties along the sweep that rounding
+    reordered), which must then pair one to one among themselves; None otherwise
+    (not a copy, or too many rows out of line: the search decides)."""
+    order = _sweep_order(moved)
+    rows, targets = moved.take(order, axis=0), query.swept_rows
+    distances = _lengths(rows - targets)
+    off = np.flatnonzero(distances > limit)
+    if len(off) > SWAPPED_ROWS:
+        return None
+    partner = np.arange(len(rows))
+    if len(off):
+        close = _lengths(rows[off, None, :] - targets[None, off, :]) <= limit
+        if (close.sum(axis=0) != 1).any() or (close.sum(axis=1) != 1).any():
+            return None
+        partner[off] = off[close.argmax(axis=1)]
+        distances[off] = _lengths(rows[off] - targets[partner[off]])
+    index = np.empty(len(moved), dtype=np.int64)
+    index[order] = query.sweep[partner]
+    return index, float(distances.max())
+
+
+_SWEEP = (1.0, 0.7548776662466927, 0.5698402909980532)
+"""A direction with no rational relation between its components (powers of the plastic
+number): a mesh's vertices on a grid share x, y or z values by the thousand, but
+almost never a value along this."""
+
+
+def _sweep_order(points: np.ndarray) -> np.ndarray:
+    """(H,) the rows of points (H, 3) in order along :data:`_SWEEP`. Copies' vertices
+    line up in this order: rounding moves a vertex by ~1e-7 of the part, which swaps
+    it only with one as close along the sweep, where a lexicographic order swaps
+    every pair of rows that tie in x (a column of a grid). Written out per
+    coordinate, so the keys are the same floats on every machine."""
+    x, y, z = _SWEEP
+    keys = points[:, 0] * x + points[:, 1] * y + points[:, 2] * z
+    return np.argsort(keys, kind="stable")
+
+
 def _largest(differences: np.ndarray) -> float:
     """The largest distance (shape units) among difference vectors (H, 3)."""
     return float(np.sqrt(np.einsum("ij,ij->i", differences, differences).max()))
+
+
+def _lengths(differences: np.ndarray) -> np.ndarray:
+    """(...) the lengths of difference vectors (..., 3)."""
+    return np.sqrt(np.einsum("...j,...j->...", differences, differences))
 
 
 class CopyIndex:
