@@ -232,19 +232,19 @@ def _correspondence(
 ) -> tuple[np.ndarray, float] | None:
     """(index, mismatch): for each moved point (H, 3) the row of ``query`` within
     ``limit`` of it, and the largest such distance, when the two sets match one to
-    one; else None. Both sorted lexicographically first (copies whose coordinates
-    round alike line up, each coordinate within ``limit``); then along a sweep,
-    where a few rows out of line are paired among themselves
-    (:func:`_swept_correspondence`); then nearest neighbours both ways."""
+    one; else None. Both sorted along a sweep first, where a few rows out of line
+    are paired among themselves (:func:`_swept_correspondence`); then
+    lexicographically (each coordinate within ``limit``: copies whose coordinates
+    round alike line up); then nearest neighbours both ways."""
+    found = _swept_correspondence(moved, query, limit)
+    if found is not None:
+        return found
     order = np.lexsort(moved.T[::-1])
     gaps = np.abs(moved.take(order, axis=0) - query.sorted_rows)
     if gaps.max() <= limit:
         index = np.empty(len(moved), dtype=np.int64)
         index[order] = query.order
         return index, _largest(gaps)
-    found = _swept_correspondence(moved, query, limit)
-    if found is not None:
-        return found
     gap, index = query.tree.query(moved, distance_upper_bound=2 * limit)
     if gap.max() > limit:
         return None
