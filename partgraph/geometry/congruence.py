@@ -304,14 +304,14 @@ def _sweep_order(points: np.ndarray) -> np.ndarray:
     return np.argsort(keys, kind="stable")
 
 
-def _largest(differences: np.ndarray) -> float:
-    """The largest distance (shape units) among difference vectors (H, 3)."""
-    return float(np.sqrt(np.einsum("ij,ij->i", differences, differences).max()))
-
-
 def _lengths(differences: np.ndarray) -> np.ndarray:
-    """(...) the lengths of difference vectors (..., 3)."""
+    """(...) the lengths (shape units) of difference vectors (..., 3)."""
     return np.sqrt(np.einsum("...j,...j->...", differences, differences))
+
+
+def _largest(differences: np.ndarray) -> float:
+    """The largest length (shape units) among difference vectors (H, 3)."""
+    return float(_lengths(differences).max())
 
 
 class CopyIndex:
