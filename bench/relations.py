@@ -5,8 +5,9 @@ Usage:  .venv/bin/python bench/relations.py [--fixtures fixtures/partnet/data_v0
 
 Both detectors run in this process on every fixture shape, interleaved shape by
 shape and run by run so they see the same machine load; each shape's time is the
-best of ``--repeat`` runs. Boxes are fitted once beforehand, as the dataset pipeline
-has them (partgraph reuses them; a second partgraph column fits them itself).
+best of ``--repeat`` runs (wall and CPU seconds, on one BLAS thread as in a build
+worker). Boxes are fitted once beforehand, as the dataset pipeline has them
+(partgraph reuses them; a second partgraph column fits them itself).
 
 The baseline re-implements the released approach (StructureNet's
 ``partnet_edges`` scripts, written anew here): one 1000-point sample per part;
@@ -29,13 +30,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from scipy.spatial import cKDTree
+# One BLAS thread, as each build worker has (partgraph.dataset.pool): times are CPU
+# seconds, and a second thread on these small matrices only adds to them (box fits
+# took 1.6x their wall time in CPU with two).
+for _variable in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_variable, "1")
+
+import numpy as np  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
