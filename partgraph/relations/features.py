@@ -136,6 +136,7 @@ class PartGeometry:
 
     @property
     def area(self) -> float:
+        """Surface area (shape units squared)."""
         return self._moments[0]
 
     @property
