@@ -36,9 +36,10 @@ import sys
 import time
 from pathlib import Path
 
-# One BLAS thread, as each build worker has (partgraph.dataset.pool): times are CPU
-# seconds, and a second thread on these small matrices only adds to them (box fits
-# took 1.6x their wall time in CPU with two).
+# One BLAS thread, as each build worker has (partgraph.dataset.pool, whose list of
+# variables cannot be imported here: it loads numpy first): times are CPU seconds, and
+# a second thread on these small matrices only adds to them (box fits took 1.6x their
+# wall time in CPU with two).
 for _variable in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
