@@ -32,6 +32,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from partgraph.geometry.arrays import column_means, extents, row_norms
 from partgraph.geometry.rotation import signed_permutations
 from partgraph.hierarchy import PartMesh
 
@@ -63,11 +64,11 @@ class _Entry:
     optionally the triangles (F, 3) over the points."""
 
     def __init__(self, points: np.ndarray, value, faces: np.ndarray | None = None) -> None:
-        self.mean = points.mean(axis=0)
+        self.mean = column_means(points)
         self.centred = points - self.mean
         self.faces = faces
-        self.radii = np.sort(np.linalg.norm(self.centred, axis=1))
-        self.scale = float(np.ptp(points, axis=0).max())
+        self.radii = np.sort(row_norms(self.centred))
+        self.scale = float(extents(points).max())
         self.value = value
         self._tree: cKDTree | None = None
 
@@ -139,7 +140,7 @@ def moved_copy_mismatch(
         return None
     query = _Entry(np.asarray(target.vertices, dtype=np.float64), None, target.faces)
     moved = source.vertices @ np.asarray(matrix).T + np.asarray(translation) - query.mean
-    limit = tolerance * max(float(np.ptp(source.vertices, axis=0).max()), 1e-300)
+    limit = tolerance * max(float(extents(source.vertices).max()), 1e-300)
     found = _correspondence(moved, query, limit)
     count = len(target.vertices)
     if found is None or not np.array_equal(
@@ -180,9 +181,10 @@ def _matches(
         yield np.eye(3), np.arange(len(query.centred)), _largest(in_order)
     # can[s][i, j]: query coordinate i can be s x entry coordinate j, s = +1, -1 (a turn
     # by 45 degrees, which no signed permutation makes, fails here for all of them).
-    same = np.abs(query.columns[:, :, None] - entry.columns[:, None, :]).max(axis=0) <= limit
-    flipped = np.abs(query.columns[:, :, None] + entry.columns[::-1, None, :]).max(axis=0)
-    can = {1: same.tolist(), -1: (flipped <= limit).tolist()}
+    q, e = query.columns, entry.columns  # column by column (see partgraph.geometry.arrays)
+    same = [[np.abs(q[:, i] - e[:, j]).max() <= limit for j in range(3)] for i in range(3)]
+    flipped = [[np.abs(q[:, i] + e[::-1, j]).max() <= limit for j in range(3)] for i in range(3)]
+    can = {1: same, -1: flipped}
     # _SIGNED[0] is the identity, already yielded for vertices in the same order.
     for k in range(1 if matched else 0, len(_SIGNED)):
         if not all(can[sign][i][j] for i, j, sign in _SIGNED_ENTRIES[k]):

@@ -26,6 +26,7 @@ import numpy as np
 
 from partgraph.errors import PartgraphError
 from partgraph.geometry import vec3
+from partgraph.geometry.arrays import column_means, extents, row_norms
 from partgraph.geometry.hull import hull_points
 from partgraph.geometry.mesh import clean_mesh
 from partgraph.geometry.rotation import cross
@@ -190,7 +191,7 @@ def point_surface_distance(points: np.ndarray, mesh: PartMesh) -> np.ndarray:
     if len(pts) == 0:
         return np.zeros(0)
     # Centre on the mesh so float32 keeps its precision for shapes far from the origin.
-    origin = cleaned.vertices.mean(axis=0)
+    origin = column_means(cleaned.vertices)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor((cleaned.vertices - origin).astype(np.float32)),
@@ -413,18 +414,18 @@ def bounding_sphere(points: np.ndarray, hull_first: bool = True) -> tuple[np.nda
     if len(pts) <= SMALL_SPHERE_POINTS:
         center, radius = _small_bounding_sphere(candidates.tolist(), pts.tolist())
         return np.array(center), radius
-    scale = float(np.ptp(candidates, axis=0).max()) or 1.0
+    scale = float(extents(candidates).max()) or 1.0
     # Start from the point farthest from the centroid: it is always on the sphere
     # of some optimal support set, so the search starts close.
-    first = candidates[np.argmax(np.linalg.norm(candidates - candidates.mean(axis=0), axis=1))]
+    first = candidates[np.argmax(row_norms(candidates, column_means(candidates)))]
     support, center, radius = [tuple(first.tolist())], tuple(first.tolist()), 0.0
     for _ in range(10 * len(candidates) + 10):
-        dist = np.linalg.norm(candidates - np.array(center), axis=1)
+        dist = row_norms(candidates, np.array(center))
         far = int(np.argmax(dist))
         if dist[far] <= radius + 1e-12 * scale:
             break
         support, center, radius = _small_ball(support, tuple(candidates[far].tolist()))
     center = np.array(center)
     # Report the radius that truly contains every input point.
-    radius = float(np.linalg.norm(pts - center, axis=1).max())
+    radius = float(row_norms(pts, center).max())
     return center, radius

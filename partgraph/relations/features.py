@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry import vec3
+from partgraph.geometry.arrays import column_means, extents
 from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
 from partgraph.geometry.distance import (
     bounding_sphere,
@@ -100,7 +101,7 @@ class PartGeometry:
         self._cropped_faces = 0  # triangles put into crop hierarchies so far
         self._cropped_scene_faces = 0  # and into crop raycasting scenes
         self._copy_floats = None
-        self._origin = mesh.vertices.mean(axis=0)
+        self._origin = column_means(mesh.vertices)
         self._given_hull = hull
         self.motion_memo: dict = {}
         """Symmetry errors and scores of motions of this part onto itself (copies'
@@ -204,7 +205,7 @@ class PartGeometry:
     def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
         out = []
         for rotation in (principal_frame(self._covariance), np.asarray(self.box.rotation)):
-            out.append((rotation, np.ptp(self.mesh.vertices @ rotation, axis=0)))
+            out.append((rotation, extents(self.mesh.vertices @ rotation)))
         return out
 
     @cached_property
