@@ -12,6 +12,7 @@ import trimesh
 from click.testing import CliRunner
 
 from cli.main import cli
+from partgraph.geometry.mesh import clean_subtree_meshes
 from partgraph.hierarchy import PartMesh
 from partgraph.io.partnet import read_partnet_shape
 from partgraph.relations.detect import RelationConfig, annotate_relations
@@ -44,6 +45,17 @@ def test_fixture_accuracy(scored, kind):
     assert counts.tp > 0, f"{kind}: nothing to score"
     assert counts.recall >= 0.98, f"{kind}: {counts}"
     assert counts.precision >= 0.98, f"{kind}: {counts}"
+
+
+def test_annotate_gives_the_build_pipelines_edges():
+    """detect-relations cleans each child's subtree itself; the build passes the
+    cleaned subtree meshes it shares between stages. The edges must be the same."""
+    folder = max(SHAPES, key=lambda f: len(read_partnet_shape(f).parts()))
+    alone, piped = read_partnet_shape(folder), read_partnet_shape(folder)
+    annotate_relations(alone)
+    annotate_relations(piped, meshes=clean_subtree_meshes(piped))
+    assert [p.edges for p in alone.parts()] == [p.edges for p in piped.parts()]
+    assert any(len(p.children) > 1 and p.edges for p in alone.parts() if p is not alone.root)
 
 
 def test_annotate_is_deterministic_and_valid():

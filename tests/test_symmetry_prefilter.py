@@ -109,3 +109,26 @@ def test_hull_measures_of_known_solids():
     assert (flat.volume, flat.area, flat.mean_width) == pytest.approx((0.0, 2.0, 1.0))
     segment = hull_measures(np.array([[0, 0, 0], [2, 0, 0], [1, 0, 0]], dtype=float))
     assert segment.mean_width == pytest.approx(1.0)
+
+
+def test_a_pair_settled_below_half_the_threshold_refines_no_more_candidates(monkeypatch):
+    from partgraph.relations import symmetry
+
+    refined = []
+    refine = symmetry.refine
+    monkeypatch.setattr(symmetry, "refine", lambda *a, **k: refined.append(1) or refine(*a, **k))
+    a, b = prepare_part(_board(0.147, 0.0)), prepare_part(_board(0.13, 0.4))
+    threshold = pair_threshold(a, b)
+    settled = symmetry.fit_symmetry("ROT_SYM", a, b, threshold)
+    assert 0.25 * threshold < settled.error < symmetry.SETTLED * threshold
+    assert refined == []  # the half-turn decided the pair; no ICP on the frame candidates
+    # The full search (no settling) refines them and finds nothing better here.
+    monkeypatch.setattr(symmetry, "SETTLED", 0.0)
+    full = symmetry.fit_symmetry("ROT_SYM", prepare_part(_board(0.147, 0.0)), b, threshold)
+    assert refined and full.error == settled.error
+    # Above half the threshold the search still refines.
+    refined.clear()
+    monkeypatch.setattr(symmetry, "SETTLED", 0.5)
+    c = prepare_part(_board(0.12, 0.4))
+    assert symmetry.fit_symmetry("ROT_SYM", a, c, pair_threshold(a, c)) is not None
+    assert refined

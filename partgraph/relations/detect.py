@@ -31,7 +31,8 @@ import numpy as np
 from partgraph.errors import PartgraphError
 from partgraph.geometry import vec3
 from partgraph.geometry.hull import may_be_translates
-from partgraph.hierarchy import EDGE_TYPES, Box, Edge, PartMesh, Shape
+from partgraph.geometry.mesh import clean_mesh, clean_union
+from partgraph.hierarchy import EDGE_TYPES, Box, Edge, Part, PartMesh, Shape
 from partgraph.relations.adjacency import adjacency_distance, sibling_gaps
 from partgraph.relations.features import (
     PartGeometry,
@@ -273,6 +274,13 @@ def detect_sibling_relations(
     return detect_from_geometry(parts, labels, config)
 
 
+def _clean_subtree(part: Part) -> PartMesh:
+    """The cleaned subtree mesh of ``part``: the :func:`clean_union` of its nodes' cleaned
+    meshes (the same as cleaning the concatenation, without measuring again the
+    triangles of meshes already clean)."""
+    return clean_union([clean_mesh(p.mesh) for p in part.preorder() if p.mesh is not None])
+
+
 def annotate_relations(
     shape: Shape,
     config: RelationConfig | None = None,
@@ -293,7 +301,7 @@ def annotate_relations(
         labels = [c.label for c in children]
         try:
             parts = prepare_siblings(
-                [meshes[c.id] if meshes is not None else c.subtree_mesh() for c in children],
+                [meshes[c.id] if meshes is not None else _clean_subtree(c) for c in children],
                 labels,
                 config.samples,
                 config.seed,

@@ -699,6 +699,14 @@ def _decided_on_the_pair(
     return SymmetryFit(fit.type, fit.matrix, fit.translation, fit.params, error)
 
 
+SETTLED = 0.5
+"""Once a pair's best fit of one type has an error below this fraction of the
+threshold, the search skips candidates that would need ICP: the pair is decided
+(any fit below the threshold decides it alike), and refining more candidates could
+only lower an approximate error. Candidates that already lie on the partner are
+still measured, so an exact fit is reported over an approximate one."""
+
+
 def fit_symmetry(
     kind: str,
     a: PartGeometry,
@@ -726,6 +734,8 @@ def fit_symmetry(
         if score > 4.0 * threshold:
             continue
         if score > 0.05 * threshold:
+            if best is not None and best.error < SETTLED * threshold:
+                continue
             matrix, translation = refine(kind, a, b, matrix, translation, settings)
             if kind == "ROT_SYM" and matrix_to_axis_angle(matrix)[1] < settings.min_rotation:
                 continue  # refined into a translation
