@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry.arrays import column_means, extents, row_norms
+from partgraph.geometry.mesh import sorted_corners
 from partgraph.geometry.rotation import signed_permutations
 from partgraph.hierarchy import PartMesh
 
@@ -154,7 +155,7 @@ def _face_set(faces: np.ndarray, vertex_count: int) -> np.ndarray:
     """Triangles (F, 3) over ``vertex_count`` vertices as a sorted array, one entry per
     triangle's set of vertices (winding ignored): equal arrays, equal triangle sets.
     Three indices below 2**21 make one int64 key (a 1-D sort, not a lexsort)."""
-    rows = np.sort(faces, axis=1)
+    rows = sorted_corners(faces)
     if vertex_count < 2**21:
         return np.sort((rows[:, 0] * vertex_count + rows[:, 1]) * vertex_count + rows[:, 2])
     return rows[np.lexsort(rows.T[::-1])]
