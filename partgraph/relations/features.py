@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from partgraph.geometry import vec3
-from partgraph.geometry.arrays import column_means, extents
+from partgraph.geometry.arrays import column_means, extents, row_norms
 from partgraph.geometry.congruence import CopyIndex, moved_copy_mismatch
 from partgraph.geometry.distance import (
     bounding_sphere,
@@ -100,6 +100,7 @@ class PartGeometry:
         self._bvh = None
         self._cropped_faces = 0  # triangles put into crop hierarchies so far
         self._cropped_scene_faces = 0  # and into crop raycasting scenes
+        self._distances: dict[bytes, np.ndarray] = {}  # surface_distance_to, by points
         self._copy_floats = None
         self._origin = column_means(mesh.vertices)
         self._given_hull = hull
@@ -310,10 +311,18 @@ class PartGeometry:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0)
+        # A search measures some motions twice (its direct candidate, tried alone first).
+        key = pts.tobytes()
+        known = self._distances.get(key)
+        if known is not None:
+            return known
         query = o3d.core.Tensor((pts - self._origin).astype(np.float32))
         # One thread: the batches are small and the machine is shared.
         found = self._raycasting_scene().compute_closest_points(query, nthreads=1)["points"]
-        return np.linalg.norm(pts - self._origin - found.numpy().astype(np.float64), axis=1)
+        distances = row_norms(pts - self._origin - found.numpy().astype(np.float64))
+        distances.setflags(write=False)
+        self._distances[key] = distances
+        return distances
 
     def bvh(self):
         """FCL collision object of the cleaned mesh, built once."""
