@@ -148,10 +148,22 @@ def clean_union(meshes: list[PartMesh]) -> PartMesh:
     same order, as cleaning the raw concatenation."""
     if len(meshes) == 1 and meshes[0].clean:
         return meshes[0]
-    if not all(m.clean for m in meshes):
-        return clean_mesh(PartMesh.concatenate(meshes))
-    welded = merge_duplicate_vertices(PartMesh.concatenate(meshes))
-    return _without_duplicates(_with_areas(welded, np.concatenate([m.face_areas for m in meshes])))
+    joined = PartMesh.concatenate(meshes)
+    if not all(m.clean for m in meshes) or joined.is_empty:
+        return clean_mesh(joined)
+    vertices, _, inverse = unique_rows(joined.vertices)
+    faces = inverse.take(joined.faces)
+    areas = np.concatenate([m.face_areas for m in meshes])
+    # Only triangles whose three corners were welded (vertices of several meshes) can
+    # repeat one of another mesh, and none repeats within one: test those alone.
+    welded = np.bincount(inverse, minlength=len(vertices)) > 1
+    maybe = np.flatnonzero(welded[faces[:, 0]] & welded[faces[:, 1]] & welded[faces[:, 2]])
+    first = _first_of_each_face(PartMesh(vertices, faces[maybe])) if len(maybe) else maybe
+    if len(first) == len(maybe):  # no repeats: every vertex is still used
+        return _with_areas(PartMesh(vertices, faces, clean=True), areas)
+    keep = np.delete(np.arange(len(faces)), np.delete(maybe, first))
+    mesh = remove_unreferenced_vertices(PartMesh(vertices, faces.take(keep, axis=0)))
+    return _with_areas(PartMesh(mesh.vertices, mesh.faces, clean=True), areas.take(keep))
 
 
 def clean_subtree_meshes(shape: Shape) -> list[PartMesh]:

@@ -86,7 +86,9 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
         return None
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
     if near_a.sum() + near_b.sum() >= LARGE_CONTACT_FACES:
-        if _edges_cross(a, near_a, b, near_b) or _edges_cross(b, near_b, a, near_a):
+        # Into the smaller crop first: its scene costs less, and either proof settles it.
+        first, second = ((a, near_a), (b, near_b))[:: 1 if near_b.sum() <= near_a.sum() else -1]
+        if _edges_cross(*first, *second) or _edges_cross(*second, *first):
             return 0.0
         bound = _vertex_gap(a, near_a, b, near_b, threshold)
         if bound == 0.0:  # a shared point: the surfaces touch
