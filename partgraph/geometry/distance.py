@@ -425,7 +425,11 @@ def bounding_sphere(points: np.ndarray, hull_first: bool = True) -> tuple[np.nda
         if dist[far] <= radius + 1e-12 * scale:
             break
         support, center, radius = _small_ball(support, tuple(candidates[far].tolist()))
+    else:
+        dist = None
     center = np.array(center)
-    # Report the radius that truly contains every input point.
-    radius = float(row_norms(pts, center).max())
-    return center, radius
+    # Report the radius that truly contains every input point: the last pass measured
+    # it when it ran over them all.
+    if dist is not None and candidates is pts:
+        return center, float(dist[far])
+    return center, float(row_norms(pts, center).max())
