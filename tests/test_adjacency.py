@@ -159,7 +159,10 @@ def test_crossing_parts_are_settled_without_any_hierarchy():
     assert exact_distance(prepare_part(a.mesh), prepare_part(b.mesh)) == 0.0
     assert a._bvh is None and b._bvh is None
     assert a._cropped_faces == 0 and b._cropped_faces == 0
-    assert b._scene is None and 0 < b._cropped_scene_faces < len(b.mesh.faces) / 2
+    assert a._scene is None and b._scene is None
+    assert 0 < a._cropped_scene_faces + b._cropped_scene_faces  # one proof, on a crop
+    assert a._cropped_scene_faces < len(a.mesh.faces) / 2
+    assert b._cropped_scene_faces < len(b.mesh.faces) / 2
 
 
 def test_nested_parts_are_not_taken_for_crossing():
@@ -306,3 +309,32 @@ def test_shared_adjacency_decides_as_each_pair_alone_near_the_threshold(fraction
             assert ((i, j) in shared) == bool(alone)
             if alone:
                 assert shared[(i, j)] == pytest.approx(alone[0].dist, abs=2e-6)
+
+
+def _grid_plate(cells: int = 96) -> PartMesh:
+    """A finely tessellated unit square in the plane y = 0 (one side), 2 x cells^2
+    triangles; with cells even, z = 0 is a grid line."""
+    u = np.linspace(-0.5, 0.5, cells + 1)
+    x, z = np.meshgrid(u, u, indexing="ij")
+    vertices = np.column_stack([x.ravel(), np.zeros(x.size), z.ravel()])
+    k = (np.arange(cells)[:, None] * (cells + 1) + np.arange(cells)[None, :]).ravel()
+    quads = np.column_stack([k, k + cells + 1, k + cells + 2, k + 1])
+    return PartMesh(vertices, np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]))
+
+
+def test_parts_that_only_touch_are_settled_by_a_shared_vertex(monkeypatch):
+    """A plate standing on another along one of its grid lines (a T-joint) crosses it
+    nowhere: neither crossing proof can hold, and the shared vertices put the two at 0
+    with no nearest-vertex search and no exact query."""
+    floor = _grid_plate()
+    wall = PartMesh(floor.vertices[:, [0, 2, 1]] + [0.0, 0.5, 0.0], floor.faces)  # on z = 0
+    a, b = prepare_part(floor), prepare_part(wall)
+    threshold = pair_threshold(a, b)
+    every = np.ones(len(floor.faces), dtype=bool)
+    assert adjacency._share_a_vertex(a, every, b, every)
+    monkeypatch.setattr(adjacency, "_vertex_gap", lambda *args: pytest.fail("searched vertices"))
+    monkeypatch.setattr(adjacency, "bvh_distance", lambda *args: pytest.fail("exact query"))
+    assert distance_below(a, b, threshold) == 0.0
+    # Lifted off by a hair, the same plates share no vertex.
+    lifted = prepare_part(PartMesh(wall.vertices + [0.0, 1e-9, 0.0], wall.faces))
+    assert not adjacency._share_a_vertex(a, every, lifted, every)

@@ -87,8 +87,13 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
     if near_a.sum() + near_b.sum() >= LARGE_CONTACT_FACES:
         # Into the smaller crop first: its scene costs less, and either proof settles it.
+        # Parts that only touch cross neither way; most of those share a vertex.
         first, second = ((a, near_a), (b, near_b))[:: 1 if near_b.sum() <= near_a.sum() else -1]
-        if _edges_cross(*first, *second) or _edges_cross(*second, *first):
+        if (
+            _edges_cross(*first, *second)
+            or _share_a_vertex(a, near_a, b, near_b)
+            or _edges_cross(*second, *first)
+        ):
             return 0.0
         bound = _vertex_gap(a, near_a, b, near_b, threshold)
         if bound == 0.0:  # a shared point: the surfaces touch
@@ -120,6 +125,34 @@ def _vertex_gap(
         points_a, points_b = points_b, points_a
     gaps, _ = cKDTree(points_b).query(points_a, distance_upper_bound=limit)
     return min(float(gaps.min()), limit)
+
+
+def _share_a_vertex(
+    a: PartGeometry, faces_a: np.ndarray, b: PartGeometry, faces_b: np.ndarray
+) -> bool:
+    """Whether a vertex of a's triangles ``faces_a`` has the coordinates of one of b's
+    ``faces_b`` ((F,) bool each): a point of both surfaces, so distance 0. Rows are
+    matched by a hash of their bits, then compared; True is certain, False only "not
+    found" (-0.0 against 0.0, or a hash collision hiding a match)."""
+    points_a, points_b = _corners_of(a, faces_a), _corners_of(b, faces_b)
+    keys_a, keys_b = _row_keys(points_a), _row_keys(points_b)
+    hits = np.flatnonzero(np.isin(keys_a, keys_b))
+    if len(hits) == 0:
+        return False
+    order = np.argsort(keys_b)
+    found = order[np.searchsorted(keys_b.take(order), keys_a.take(hits))]
+    same = points_a.take(hits, axis=0) == points_b.take(found, axis=0)
+    return bool((same[:, 0] & same[:, 1] & same[:, 2]).any())
+
+
+def _row_keys(points: np.ndarray) -> np.ndarray:
+    """(N,) uint64 hash of each row's three float64 bit patterns (equal rows, equal keys)."""
+    bits = np.ascontiguousarray(points).view(np.uint64)
+    return (
+        (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15))
+        ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F))
+        ^ bits[:, 2]
+    )
 
 
 def _corners_of(part: PartGeometry, faces: np.ndarray) -> np.ndarray:
