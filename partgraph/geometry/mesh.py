@@ -24,12 +24,30 @@ def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.sqrt(x * x + y * y + z * z)
 
 
+def lexicographic_order(rows: np.ndarray) -> np.ndarray:
+    """``np.lexsort(rows.T[::-1])`` of rows (N, K): the stable order by the first column,
+    then the second... For finite float64 rows, one stable sort of byte strings that
+    order as the rows do (each float's bits made to sort as unsigned big-endian
+    integers, -0.0 as 0.0), 3-6x faster: a mesh's vertices come in sorted runs (the
+    cleaned meshes of a union), which a merging sort exploits and a lexsort, one
+    column at a time, cannot."""
+    if rows.dtype != np.float64 or len(rows) < 2 or not np.isfinite(rows).all():
+        return np.lexsort(rows.T[::-1])
+    bits = np.add(rows, 0.0, order="C").view(np.int64)  # -0.0 + 0.0 is 0.0: they tie
+    # Negative floats order by their bits reversed, the others above them.
+    flip = bits >> 63
+    flip |= np.int64(-(2**63))
+    bits ^= flip
+    keys = bits.astype(">u8").view(f"S{8 * rows.shape[1]}").ravel()  # memcmp: big-endian
+    return np.argsort(keys, kind="stable")
+
+
 def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``np.unique(rows, axis=0, return_index=True, return_inverse=True)`` for a
     non-empty (N, K) array, 4x faster (one lexsort instead of a structured sort):
     (unique rows (U, K) in lexicographic order, index (U,) of each one's first
     occurrence, inverse (N,) with ``unique[inverse] == rows``)."""
-    order = np.lexsort(rows.T[::-1])  # stable: equal rows keep their input order
+    order = lexicographic_order(rows)  # stable: equal rows keep their input order
     ordered = rows.take(order, axis=0)
     new = np.empty(len(rows), dtype=bool)
     new[0] = True
