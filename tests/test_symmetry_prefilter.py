@@ -132,3 +132,19 @@ def test_a_pair_settled_below_half_the_threshold_refines_no_more_candidates(monk
     c = prepare_part(_board(0.12, 0.4))
     assert symmetry.fit_symmetry("ROT_SYM", a, c, pair_threshold(a, c)) is not None
     assert refined
+
+
+def test_a_probing_error_stops_on_the_first_samples_and_never_undercuts_the_stop():
+    from partgraph.relations import symmetry
+
+    a, b = prepare_part(_board(0.147, 0.0)), prepare_part(_board(0.12, 0.4))
+    shift = (np.eye(3), np.array([0.0, 0.4, 0.0]))
+    full = symmetry.fitting_error(a, b, *shift, points=128)
+    queried = []
+    distance_to = b.surface_distance_to
+    b.surface_distance_to = lambda pts: queried.append(len(pts)) or distance_to(pts)
+    low = full / 4  # a stop the first samples already exceed
+    probed = symmetry.fitting_error(a, b, *shift, points=128, stop_above=low, probe=True)
+    assert queried == [symmetry.PROBE_POINTS] and low < probed <= full
+    # Above the error the probe changes nothing: the same floats, two-way.
+    assert symmetry.fitting_error(a, b, *shift, points=128, stop_above=2 * full, probe=True) == full

@@ -312,8 +312,7 @@ class PartGeometry:
         if len(pts) == 0:
             return np.zeros(0)
         # A search measures some motions twice (its direct candidate, tried alone first).
-        key = pts.tobytes()
-        known = self._distances.get(key)
+        known = self.remembered_distances(pts)
         if known is not None:
             return known
         query = o3d.core.Tensor((pts - self._origin).astype(np.float32))
@@ -321,8 +320,13 @@ class PartGeometry:
         found = self._raycasting_scene().compute_closest_points(query, nthreads=1)["points"]
         distances = row_norms(pts - self._origin - found.numpy().astype(np.float64))
         distances.setflags(write=False)
-        self._distances[key] = distances
+        self._distances[pts.tobytes()] = distances
         return distances
+
+    def remembered_distances(self, points: np.ndarray) -> np.ndarray | None:
+        """What :meth:`surface_distance_to` answered for exactly these points (M, 3)
+        before, or None."""
+        return self._distances.get(np.asarray(points, dtype=np.float64).tobytes())
 
     def bvh(self):
         """FCL collision object of the cleaned mesh, built once."""

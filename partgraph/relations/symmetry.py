@@ -271,13 +271,18 @@ def fitting_error(
     stop_above: float = np.inf,
     dense: bool = False,
     reuse: bool = True,
+    probe: bool = False,
 ) -> float:
     """Fitting error (shape units) of ``x -> M x + t`` mapping part a onto part b.
 
     The larger of: the ``quantile`` of exact distances from a's samples, mapped, to
     b's surface; and the same from b's samples, mapped back, to a's surface. When
     the first direction already exceeds ``stop_above`` it is returned alone.
-    ``dense`` uses each part's dense samples (all of them) instead.
+    ``dense`` uses each part's dense samples (all of them) instead. ``probe``: for a
+    caller that only asks whether the error is at most ``stop_above``, the first
+    :data:`PROBE_POINTS` samples are measured first, and their largest distance is
+    returned alone when it already exceeds the stop (a lower bound of the error,
+    quantile 1 only).
 
     Between two copies of one reference part (``PartGeometry.copy``) the motion is
     pulled back onto the reference, ``G = C_b^-1 (M, t) C_a``, and the error of G
@@ -287,9 +292,12 @@ def fitting_error(
     A motion of a part onto itself that undoes itself (a mirror, a half-turn:
     :func:`_undoes_itself`) is measured one way, both directions being one.
     """
+    probe = probe and quantile >= 1.0 and not dense
     pulled = _pulled_back(a, b, matrix, translation) if reuse else None
     if pulled is None:
-        return _measured_error(a, b, matrix, translation, points, quantile, stop_above, dense)
+        return _measured_error(
+            a, b, matrix, translation, points, quantile, stop_above, dense, probe
+        )
     reference, g_matrix, g_translation = pulled
     key = ("error", motion_key(reference, g_matrix, g_translation), points, quantile, dense)
     known = reference.motion_memo.get(key)
@@ -297,9 +305,12 @@ def fitting_error(
     if known is not None and (known[1] or known[0] > stop_above):
         return known[0]
     error = _measured_error(
-        reference, reference, g_matrix, g_translation, points, quantile, stop_above, dense
+        reference, reference, g_matrix, g_translation, points, quantile, stop_above, dense, probe
     )
-    reference.motion_memo[key] = (error, error <= stop_above)
+    # A probing caller's one-way value (under its own stop) is not kept: later callers
+    # read one-way values measured as without probing.
+    if not probe or error <= stop_above:
+        reference.motion_memo[key] = (error, error <= stop_above)
     return error
 
 
@@ -324,17 +335,35 @@ def _measured_error(
     quantile: float,
     stop_above: float,
     dense: bool,
+    probe: bool = False,
 ) -> float:
     """:func:`fitting_error` measured on the two parts' own samples and surfaces."""
     pts_a = a.dense_samples if dense else a.samples[:points]
     pts_b = b.dense_samples if dense else b.samples[:points]
-    forward = b.surface_distance_to(apply_transform(pts_a, matrix, translation))
+    mapped = apply_transform(pts_a, matrix, translation)
+    # A probe's few first (or a past probe's, remembered) and then the rest: each
+    # point's distance is its own, so the two make the same array as one query.
+    first = None
+    if not dense and len(mapped) > PROBE_POINTS:
+        head = mapped[:PROBE_POINTS]
+        first = b.surface_distance_to(head) if probe else b.remembered_distances(head)
+    if first is None:
+        forward = b.surface_distance_to(mapped)
+    elif probe and first.max() > stop_above:
+        return float(first.max())
+    else:
+        forward = np.concatenate([first, b.surface_distance_to(mapped[PROBE_POINTS:])])
     error = _upper(forward, quantile)
     if error > stop_above or (a is b and _undoes_itself(a, matrix, translation)):
         return error
     inv_m, inv_t = invert_transform(matrix, translation)
     backward = a.surface_distance_to(apply_transform(pts_b, inv_m, inv_t))
     return max(error, _upper(backward, quantile))
+
+
+PROBE_POINTS = 32
+"""Samples a probing :func:`fitting_error` measures before the rest (see there): a
+candidate worse than the best so far is usually off by that much on the first few."""
 
 
 def _upper(values: np.ndarray, quantile: float) -> float:
@@ -742,9 +771,12 @@ def fit_symmetry(
             score = quick_scores(a, b, [(matrix, translation)], settings.icp_points)[0]
             if score > 3.0 * threshold:
                 continue
-        error = fitting_error(
-            a, b, matrix, translation, settings.error_points, settings.quantile, threshold
-        )
+        # Once a fit holds, only a better candidate matters: a worse one is measured
+        # no further than it takes to see so.
+        beating = best is not None and best.error < threshold
+        beat = best.error if beating else threshold
+        points, quantile = settings.error_points, settings.quantile
+        error = fitting_error(a, b, matrix, translation, points, quantile, beat, probe=beating)
         if best is None or error < best.error:
             params = symmetry_params(kind, matrix, translation, a, b)
             best = SymmetryFit(kind, matrix, translation, params, error)
@@ -867,8 +899,11 @@ def _exact_or_none(
 ) -> SymmetryFit | None:
     """The fit of this transform when its error is below a quarter of the threshold."""
     limit = 0.25 * threshold
+    # A probe pays off where the candidate is likely to fail: between other parts than
+    # copies of one reference (whose direct candidates mostly hold).
+    probe = a.copy[0] is not b.copy[0]
     error = fitting_error(
-        a, b, matrix, translation, settings.error_points, settings.quantile, limit
+        a, b, matrix, translation, settings.error_points, settings.quantile, limit, probe=probe
     )
     if error >= limit:
         return None
