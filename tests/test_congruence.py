@@ -66,6 +66,17 @@ def test_a_copy_turned_by_any_angle_is_found_through_its_principal_axes(mirror):
     np.testing.assert_allclose(found, motion, atol=1e-5)
 
 
+def test_a_screw_written_with_6_decimals_is_a_copy_however_small():
+    """A part 1.5 mm long (a screw) and its copy 4 cm away, both rounded to 6 decimals:
+    the rounding is a third of a percent of its size, far above the relative tolerance,
+    and within the absolute floor; a screw 10% longer is still no copy."""
+    screw = _irregular() * (1.5e-3 / np.ptp(_irregular(), axis=0).max())
+    written = np.round(screw, 6)
+    moved = np.round(_moved(screw, _turn(0.9, [0.0, 0.0, 1.0]), [0.04, 0.0, 0.0]), 6)
+    assert copy_transform(written, moved) is not None
+    assert copy_transform(written, np.round(moved * 1.1, 6)) is None
+
+
 def test_a_round_part_turned_about_a_slanted_axis_is_left_to_the_symmetry_search():
     """Two equal variances leave the principal axes undefined: no copy is claimed."""
     angles = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)

@@ -25,7 +25,7 @@ from partgraph import __version__
 from partgraph.dataset.config import BUNDLED_SPLITS, RECORDS_DIR, BuildConfig, BuildConfigError
 from partgraph.io.atomic import write_text_atomic
 
-BUILD_FORMAT = 9
+BUILD_FORMAT = 10
 """Version of what the build writes; 2: relations without the area pre-filter; 3: copies
 share their original's box frame, rotations tried first as half-turns; 4: the faster
 box search (a few boxes of large hulls turn to another frame of equal or smaller
@@ -47,7 +47,11 @@ and scores move at rounding level: dists by < 3e-15, params by < 1e-16 on the fi
 9: adjacency shared between pairs in the same relative position (their ADJ dist is the
 first pair's: it moves by the copies' mismatch, 1e-6 on OBJ-rounded copies; the edge
 sets are the same), and shared fits moved onto each pair in plain floats (params move
-by < 5e-16)."""
+by < 5e-16); 10: copies allowed a vertex mismatch of at least 2e-6 shape units whatever
+their size (parts under a few centimetres, screws and connectors, were never copies:
+their boxes take the original's frame and their symmetries are measured once, so
+their dists and params move at the rounding of the part files; the edge sets are the
+same on the fixtures and the heavy set)."""
 
 FINGERPRINT_FILE = "fingerprint.json"
 RUNS_DIR = "runs"

@@ -20,8 +20,8 @@ legs of a swivel base, 72 degrees apart) is found through its principal axes whe
 they are distinct (a spread of the variances of at least ``PRINCIPAL_GAP``): each of
 the eight sign choices of the axes gives a rough motion, a least-squares fit on the
 points it pairs makes it exact. Both sets, centred on their means, must match point
-for point within ``COPY_TOLERANCE`` times their size (the rounding of OBJ
-coordinates); callers get the actual mismatch.
+for point within ``COPY_TOLERANCE`` times their size, or ``COPY_FLOOR`` for small
+sets (the rounding of OBJ coordinates); callers get the actual mismatch.
 """
 
 from __future__ import annotations
@@ -41,6 +41,18 @@ COPY_TOLERANCE = 1e-5
 """Largest vertex mismatch of a copy (centred coordinates), relative to the set's largest
 extent: OBJ files hold about 6 decimals, so copies differ by their rounding (5e-7
 shape units, 1e-5 of a part 5 cm long)."""
+
+COPY_FLOOR = 2e-6
+"""Smallest vertex mismatch allowed a copy whatever its size (shape units): each of two
+copies' coordinates is rounded by up to 5e-7, so their vertices differ by up to ~1.7e-6
+however small the part; without this floor, parts under a few centimetres (screws,
+connectors) were never copies."""
+
+
+def copy_limit(tolerance: float, extent: float) -> float:
+    """Largest vertex mismatch (shape units) of a copy of a set of largest ``extent``."""
+    return max(tolerance * extent, COPY_FLOOR)
+
 
 PRINCIPAL_GAP = 1e-2
 """Smallest gap between two variances along the principal axes, relative to the largest,
@@ -141,7 +153,7 @@ def moved_copy_mismatch(
         return None
     query = _Entry(np.asarray(target.vertices, dtype=np.float64), None, target.faces)
     moved = source.vertices @ np.asarray(matrix).T + np.asarray(translation) - query.mean
-    limit = tolerance * max(float(extents(source.vertices).max()), 1e-300)
+    limit = copy_limit(tolerance, float(extents(source.vertices).max()))
     found = _correspondence(moved, query, limit)
     count = len(target.vertices)
     if found is None or not np.array_equal(
@@ -172,7 +184,7 @@ def _matches(
     way under a translation)."""
     if query.centred.shape != entry.centred.shape or len(query.centred) == 0:
         return
-    limit = tolerance * max(entry.scale, 1e-300)
+    limit = copy_limit(tolerance, entry.scale)
     # Distances to the mean do not change under any of the candidate motions.
     if np.abs(query.radii - entry.radii).max() > limit:
         return
