@@ -28,9 +28,9 @@ def lexicographic_order(rows: np.ndarray) -> np.ndarray:
     """``np.lexsort(rows.T[::-1])`` of rows (N, K): the stable order by the first column,
     then the second... For finite float64 rows, one stable sort of byte strings that
     order as the rows do (each float's bits made to sort as unsigned big-endian
-    integers, -0.0 as 0.0), 3-6x faster: a mesh's vertices come in sorted runs (the
-    cleaned meshes of a union), which a merging sort exploits and a lexsort, one
-    column at a time, cannot."""
+    integers, -0.0 as 0.0): about 2x faster (a 31k-vertex union of clean meshes: 2.3 ms
+    against 4.2), as a mesh's vertices come in sorted runs, which a merging sort
+    exploits and a lexsort, one column at a time, cannot."""
     if rows.dtype != np.float64 or len(rows) < 2 or not np.isfinite(rows).all():
         return np.lexsort(rows.T[::-1])
     bits = np.add(rows, 0.0, order="C").view(np.int64)  # -0.0 + 0.0 is 0.0: they tie
@@ -44,7 +44,8 @@ def lexicographic_order(rows: np.ndarray) -> np.ndarray:
 
 def unique_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``np.unique(rows, axis=0, return_index=True, return_inverse=True)`` for a
-    non-empty (N, K) array, 4x faster (one lexsort instead of a structured sort):
+    non-empty (N, K) array, 4x faster (one :func:`lexicographic_order`, not a structured
+    sort):
     (unique rows (U, K) in lexicographic order, index (U,) of each one's first
     occurrence, inverse (N,) with ``unique[inverse] == rows``)."""
     order = lexicographic_order(rows)  # stable: equal rows keep their input order
