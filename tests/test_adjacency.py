@@ -331,10 +331,12 @@ def test_parts_that_only_touch_are_settled_by_a_shared_vertex(monkeypatch):
     a, b = prepare_part(floor), prepare_part(wall)
     threshold = pair_threshold(a, b)
     every = np.ones(len(floor.faces), dtype=bool)
-    assert adjacency._share_a_vertex(a, every, b, every)
+    corners = adjacency._corners_of(a, every), adjacency._corners_of(b, every)
+    assert adjacency._share_a_vertex(*corners)
     monkeypatch.setattr(adjacency, "_vertex_gap", lambda *args: pytest.fail("searched vertices"))
     monkeypatch.setattr(adjacency, "bvh_distance", lambda *args: pytest.fail("exact query"))
     assert distance_below(a, b, threshold) == 0.0
     # Lifted off by a hair, the same plates share no vertex.
     lifted = prepare_part(PartMesh(wall.vertices + [0.0, 1e-9, 0.0], wall.faces))
-    assert not adjacency._share_a_vertex(a, every, lifted, every)
+    lifted_corners = adjacency._corners_of(lifted, every)
+    assert not adjacency._share_a_vertex(corners[0], lifted_corners)

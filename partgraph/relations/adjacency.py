@@ -85,17 +85,17 @@ def distance_below(a: PartGeometry, b: PartGeometry, threshold: float) -> float 
     if not near_b.any():
         return None
     # Below a few hundred triangles the hierarchies cost less than these shortcuts.
-    if near_a.sum() + near_b.sum() >= LARGE_CONTACT_FACES:
+    count_a, count_b = int(near_a.sum()), int(near_b.sum())
+    if count_a + count_b >= LARGE_CONTACT_FACES:
         # Into the smaller crop first: its scene costs less, and either proof settles it.
-        # Parts that only touch cross neither way; most of those share a vertex.
-        first, second = ((a, near_a), (b, near_b))[:: 1 if near_b.sum() <= near_a.sum() else -1]
-        if (
-            _edges_cross(*first, *second)
-            or _share_a_vertex(a, near_a, b, near_b)
-            or _edges_cross(*second, *first)
-        ):
+        first, second = ((a, near_a), (b, near_b))[:: 1 if count_b <= count_a else -1]
+        if _edges_cross(*first, *second):
             return 0.0
-        bound = _vertex_gap(a, near_a, b, near_b, threshold)
+        # Parts that only touch cross neither way; most of those share a vertex.
+        corners = _corners_of(a, near_a), _corners_of(b, near_b)
+        if _share_a_vertex(*corners) or _edges_cross(*second, *first):
+            return 0.0
+        bound = _vertex_gap(*corners, threshold)
         if bound == 0.0:  # a shared point: the surfaces touch
             return 0.0
         if bound < threshold:
@@ -114,27 +114,21 @@ def _faces_near(part: PartGeometry, other: PartGeometry, margin: float) -> np.nd
     return faces_near_box(part.mesh, other.box, margin)
 
 
-def _vertex_gap(
-    a: PartGeometry, faces_a: np.ndarray, b: PartGeometry, faces_b: np.ndarray, limit: float
-) -> float:
-    """The smallest distance between a vertex of a's triangles ``faces_a`` and one of
-    b's ``faces_b`` ((F,) bool each), or ``limit`` when none is closer: two surface
-    points, so an upper bound of the surface distance."""
-    points_a, points_b = _corners_of(a, faces_a), _corners_of(b, faces_b)
+def _vertex_gap(points_a: np.ndarray, points_b: np.ndarray, limit: float) -> float:
+    """The smallest distance between a point of ``points_a`` and one of ``points_b``
+    ((K, 3) each: two parts' triangle corners, :func:`_corners_of`), or ``limit`` when
+    none is closer: two surface points, so an upper bound of the surface distance."""
     if len(points_a) > len(points_b):
         points_a, points_b = points_b, points_a
     gaps, _ = cKDTree(points_b).query(points_a, distance_upper_bound=limit)
     return min(float(gaps.min()), limit)
 
 
-def _share_a_vertex(
-    a: PartGeometry, faces_a: np.ndarray, b: PartGeometry, faces_b: np.ndarray
-) -> bool:
-    """Whether a vertex of a's triangles ``faces_a`` has the coordinates of one of b's
-    ``faces_b`` ((F,) bool each): a point of both surfaces, so distance 0. Rows are
-    matched by a hash of their bits, then compared; True is certain, False only "not
-    found" (-0.0 against 0.0, or a hash collision hiding a match)."""
-    points_a, points_b = _corners_of(a, faces_a), _corners_of(b, faces_b)
+def _share_a_vertex(points_a: np.ndarray, points_b: np.ndarray) -> bool:
+    """Whether a point of ``points_a`` has the coordinates of one of ``points_b`` ((K, 3)
+    each: two parts' triangle corners): a point of both surfaces, so distance 0. Rows
+    are matched by a hash of their bits, then compared; True is certain, False only
+    "not found" (-0.0 against 0.0, or a hash collision hiding a match)."""
     keys_a, keys_b = _row_keys(points_a), _row_keys(points_b)
     hits = np.flatnonzero(np.isin(keys_a, keys_b))
     if len(hits) == 0:
